@@ -22,10 +22,10 @@ import time
 
 from agentcomm.bench.conditions import ALL_DIMENSIONS, ALL_METHODS, ALL_TASKS, BenchSettings
 from agentcomm.bench.sweep import run_bench
-from agentcomm.net.keys import new_run_id
-from agentcomm.net.supervisor import UpOptions, run_up
+from agentcomm.roles.supervisor import UpOptions, run_up
 from agentcomm.settings import LEVELS, ChannelSettings
 from agentcomm.tasks import make_task
+from agentcomm.transport.keys import new_run_id
 
 
 def children_cpu() -> float:

@@ -1,1 +1,5 @@
-"""The coordinator process (see DESIGN.md)."""
+"""The coordinator role process (NAV and SEARCH directives), ``python -m coordinator``.
+
+Its logic is :class:`agentcomm.roles.node.Node`, the same node loop the agents run, over the
+pure protocol in :mod:`agentcomm.protocol.lockstep`.
+"""

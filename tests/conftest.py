@@ -6,10 +6,16 @@ liveliness lease and be declared dead.  That has nothing to do with what the tes
 it would make them flaky.  The suite therefore gives every session a 7 s lease (the product
 default is 5 s), unless the caller set ``AGENTCOMM_LEASE_MS`` already.  Tests that measure how
 fast a dead or frozen role is noticed read the effective lease from
-``agentcomm.net.session.lease_ms()``.  The lease must stay below the 10 s step timeout those
+``agentcomm.transport.session.lease_ms()``.  The lease must stay below the 10 s step timeout those
 tests give the environment, so that a frozen role is named before anything else times out.
 """
 
 import os
 
 os.environ.setdefault("AGENTCOMM_LEASE_MS", "7000")
+
+# Test-only code (the fuzzer, process helpers) lives in tests/support, importable by name.
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent / "support"))

@@ -14,7 +14,7 @@ def default_path(run: str) -> Path:
 
 
 def make_proxy_observer(run: str, path: str | Path | None = None, **meta: Any) -> Recorder:
-    """The factory ``agentcomm proxy --record PATH`` loads (agentcomm/net/hooks.py): a Recorder
+    """The factory ``agentcomm proxy --record PATH`` loads (agentcomm/protocol/hooks.py): a Recorder
     writing ``path`` (default ``runs/<run>.mcap``), stamped with wall-clock time."""
     target = Path(path) if path else default_path(run)
     try:

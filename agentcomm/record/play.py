@@ -54,7 +54,7 @@ def play(path: str | Path, *, rate: float = 1.0, loop: bool = False, start_offse
          listen: list[str] | None = None, loops: int | None = None,
          progress: Callable[[str], None] | None = None) -> int:
     """Publish; returns the number of messages put.  ``loops`` bounds ``loop`` (tests)."""
-    from agentcomm.net.session import NetError, block_publisher, endpoints, open_session
+    from agentcomm.transport.session import NetError, block_publisher, endpoints, open_session
 
     rows = deliveries(path, start_offset)
     if not rows:

@@ -27,10 +27,10 @@ import numpy as np
 from agentcomm.bench.runner import BatchResult, StepView, run_batch
 from agentcomm.channel import Channel, rules
 from agentcomm.core import Method, Task, Topology
-from agentcomm.net.keys import Keys
 from agentcomm.record import schemas as S
 from agentcomm.record.writer import START_STEP, Recorder
 from agentcomm.settings import ChannelSettings
+from agentcomm.transport.keys import Keys
 from agentcomm.wire import Encoding, encode_data
 
 _ENCODING = {32: Encoding.F32, 4: Encoding.Q4}
@@ -231,7 +231,7 @@ def realtime_arrivals(tx: list[dict], releases: list[tuple[int, int, int, int, i
     used; copies released again (stale repeats) count at their first release.
     """
     if deadline is None:
-        from agentcomm.net.realtime import DEADLINE as deadline  # noqa: N811
+        from agentcomm.roles.realtime import DEADLINE as deadline  # noqa: N811
     due = [o + deadline * step_ns for o in obs_ns]
     sent = {(x["sender"], x["receiver"], x["step"] % 65536, x["copy"]): x for x in tx
             if x["event"] == "sent"}

@@ -199,9 +199,9 @@ def wait_port(port: int, seconds: float = 15.0) -> None:
 
 def messages_of(payload: bytes) -> list[bytes]:
     """The wire messages of a Zenoh payload: one plain message, or the messages of a frame
-    (agentcomm/net/framing.py)."""
+    (agentcomm/protocol/framing.py)."""
     try:
-        from agentcomm.net.framing import is_frame, unpack_frame
+        from agentcomm.protocol.framing import is_frame, unpack_frame
     except ImportError:  # pragma: no cover - before frames existed
         return [payload]
     return unpack_frame(payload) if is_frame(payload) else [payload]

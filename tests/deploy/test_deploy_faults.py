@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 from deploy_helpers import free_port, messages_of, zenoh_client
 
-from agentcomm.net.session import lease_ms
+from agentcomm.transport.session import lease_ms
 
 pytestmark = [pytest.mark.net, pytest.mark.slow]
 

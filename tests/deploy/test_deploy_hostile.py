@@ -30,8 +30,8 @@ from deploy_helpers import (
     wait_port,
     zenoh_client,
 )
+from fuzzer import Fuzzer
 
-from agentcomm.net.hostile import Fuzzer
 from agentcomm.settings import ChannelSettings
 from agentcomm.wire import COORDINATOR, ENVIRONMENT, decode_control
 

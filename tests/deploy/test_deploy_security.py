@@ -28,8 +28,8 @@ from deploy_helpers import (
     zenoh_client,
 )
 
-from agentcomm.net.security import ZenohConfigError, load
 from agentcomm.settings import ChannelSettings
+from agentcomm.transport.security import ZenohConfigError, load
 
 pytestmark = pytest.mark.net
 WIDE = {**os.environ, "COLUMNS": "1000"}  # error messages on one line

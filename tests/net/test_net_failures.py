@@ -40,8 +40,8 @@ class Run:
     """``agentcomm up`` in the background on a known endpoint and run id."""
 
     def __init__(self) -> None:
-        from agentcomm.net.keys import new_run_id
-        from agentcomm.net.session import free_port
+        from agentcomm.transport.keys import new_run_id
+        from agentcomm.transport.session import free_port
         self.run = new_run_id()
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.proc = subprocess.Popen(
@@ -56,8 +56,8 @@ class Run:
         progress reports, heard over Zenoh); returns the role pids."""
         import threading
 
-        from agentcomm.net.keys import Keys
-        from agentcomm.net.session import endpoints, open_session
+        from agentcomm.transport.keys import Keys
+        from agentcomm.transport.session import endpoints, open_session
         from agentcomm.wire import decode_control
 
         running = threading.Event()

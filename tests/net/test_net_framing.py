@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agentcomm.net.framing import is_frame, pack_frame, unpack_frame
+from agentcomm.protocol.framing import is_frame, pack_frame, unpack_frame
 from agentcomm.wire import Encoding, WireError, encode_data
 
 
@@ -51,7 +51,7 @@ def test_bad_frame_headers_are_rejected() -> None:
 def test_batched_actions_equal_one_episode_actions(task: str, method: str) -> None:
     """ActBatch: agents of several episodes acting in one task.act call give exactly the
     actions each gives alone (fed the same observations and deliveries)."""
-    from agentcomm.net.lockstep import ActBatch, EpisodeSpec, ReceiverEpisode
+    from agentcomm.protocol.lockstep import ActBatch, EpisodeSpec, ReceiverEpisode
     from agentcomm.settings import ChannelSettings
     from agentcomm.wire import Header, Kind
 

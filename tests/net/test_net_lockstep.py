@@ -7,7 +7,7 @@ import pytest
 
 from agentcomm.bench.runner import run_batch
 from agentcomm.methods import make_method
-from agentcomm.net.lockstep import EpisodeSpec, run_episode_in_memory
+from agentcomm.protocol.lockstep import EpisodeSpec, run_episode_in_memory
 from agentcomm.settings import ChannelSettings
 from agentcomm.tasks import make_task
 
@@ -52,8 +52,8 @@ def test_in_memory_protocol_equals_in_process(task: str, method: str) -> None:
 
 
 def test_fast_control_messages_equal_encode_control() -> None:
-    from agentcomm.net.codec import pack_array
-    from agentcomm.net.lockstep import _control
+    from agentcomm.protocol.codec import pack_array
+    from agentcomm.protocol.lockstep import _control
     from agentcomm.wire import COORDINATOR, ENVIRONMENT, Kind, encode_control
 
     bodies = [{"t": 3, "obs": pack_array(np.arange(400, dtype=np.float32))},

@@ -43,9 +43,9 @@ def test_realtime_agrees_with_lockstep_under_async(no_orphans) -> None:
 
 
 def test_latency_through_the_proxy_matches_the_setting(no_orphans) -> None:
-    from agentcomm.net.framing import is_frame, unpack_frame
-    from agentcomm.net.keys import Keys, new_run_id
-    from agentcomm.net.session import endpoints, free_port, open_session
+    from agentcomm.protocol.framing import is_frame, unpack_frame
+    from agentcomm.transport.keys import Keys, new_run_id
+    from agentcomm.transport.session import endpoints, free_port, open_session
     from agentcomm.wire import Header, Kind
 
     latency_ms = 100.0

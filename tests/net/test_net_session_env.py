@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from agentcomm.net.session import LEASE_MS, Endpoints, NetError, check_environment
+from agentcomm.transport.session import LEASE_MS, Endpoints, NetError, check_environment
 
 
 def _get(cfg, key):

@@ -3,18 +3,9 @@
 from __future__ import annotations
 
 import pytest
+from recordings import record
 
-from agentcomm.methods import make_method
-from agentcomm.record.trace import record_in_process
 from agentcomm.settings import ChannelSettings
-from agentcomm.tasks import make_task
-
-
-def record(path, task: str, method: str, channel: ChannelSettings, episodes: int = 4,
-           seed: int = 42, **kw):
-    record_in_process(make_task(task), make_method(method), [channel] * episodes,
-                      range(seed, seed + episodes), path, **kw)
-    return path
 
 
 @pytest.fixture(scope="session")

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import json
 
-from conftest import record
 from mcap.reader import make_reader
+from recordings import record
 from typer.testing import CliRunner
 
 from agentcomm.cli import app

@@ -13,7 +13,7 @@ pytestmark = pytest.mark.net
 
 
 def test_play_publishes_every_delivery_in_time(nav_loss):
-    from agentcomm.net.session import endpoints, free_port, open_session
+    from agentcomm.transport.session import endpoints, free_port, open_session
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     rows = deliveries(nav_loss)
@@ -51,7 +51,7 @@ def test_cli_play(nav_loss):
     from typer.testing import CliRunner
 
     from agentcomm.cli import app
-    from agentcomm.net.session import endpoints, free_port, open_session
+    from agentcomm.transport.session import endpoints, free_port, open_session
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     n_want = len(deliveries(nav_loss))
@@ -75,7 +75,7 @@ def test_cli_play(nav_loss):
 
 
 def test_play_loops(nav_loss):
-    from agentcomm.net.session import endpoints, free_port, open_session
+    from agentcomm.transport.session import endpoints, free_port, open_session
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     count = {"n": 0}

@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import record
+from recordings import record
 from typer.testing import CliRunner
 
 from agentcomm.bench.runner import run_batch

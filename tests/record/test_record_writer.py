@@ -6,8 +6,8 @@ import json
 import time
 
 import numpy as np
-from conftest import record
 from mcap.reader import make_reader
+from recordings import record
 
 from agentcomm.bench.runner import run_batch
 from agentcomm.channel import Channel

@@ -25,7 +25,7 @@ import time
 from dataclasses import replace
 from typing import Any
 
-from agentcomm.net.runtime import RoleFailure, log
+from agentcomm.transport.runtime import RoleFailure, log
 
 
 class ProxyLost(RoleFailure):
@@ -88,7 +88,7 @@ class ProxyRestart:
             fut = futs.pop(e, None)
             if fut is not None and fut.done() and not fut.cancelled():
                 fut.exception()  # retrieved: no "never retrieved" warning
-        from agentcomm.net.lockstep import control
+        from agentcomm.protocol.lockstep import control
         from agentcomm.wire import BROADCAST, ENVIRONMENT
         reason = f"{exc} at step {step}"
         self.failed.append({"episode": planned.index, "condition": planned.label,

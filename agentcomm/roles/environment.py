@@ -19,15 +19,15 @@ import numpy as np
 
 from agentcomm.bench.conditions import BenchSettings
 from agentcomm.bench.sweep import BenchResults, EpisodeRecord, summarize_records
-from agentcomm.net.codec import unpack_array
-from agentcomm.net.faults import ProxyLost, ProxyRestart
-from agentcomm.net.lockstep import PROXY, EnvEpisode, ProtocolError, control
-from agentcomm.net.plan import merge_claims, needs_coordinator, plan_episodes, record_of
-from agentcomm.net.runtime import RoleConfig, RoleFailure, Runtime, log
+from agentcomm.protocol.codec import unpack_array
+from agentcomm.protocol.lockstep import PROXY, EnvEpisode, ProtocolError, control
+from agentcomm.protocol.plan import merge_claims, needs_coordinator, plan_episodes, record_of
+from agentcomm.roles.faults import ProxyLost, ProxyRestart
+from agentcomm.transport.runtime import RoleConfig, RoleFailure, Runtime, log
 from agentcomm.wire import BROADCAST, ENVIRONMENT, Header, Kind, WireError, decode_control
 
 HEARTBEAT_S = 0.25
-#: What a load report must carry (agentcomm.net.lockstep.ProxyEpisode.load).
+#: What a load report must carry (agentcomm.protocol.lockstep.ProxyEpisode.load).
 LOAD_KEYS = ("messages", "payload_bits", "wire_bytes", "sent_slots", "n_steps", "n_messages")
 
 
@@ -147,7 +147,7 @@ class Environment:
     # -- episodes -------------------------------------------------------------------------------
     async def run_episode(self, planned) -> EpisodeRecord:
         """Run one planned episode; an attempt failed by a lost proxy runs again once a
-        proxy is back (agentcomm.net.faults)."""
+        proxy is back (agentcomm.roles.faults)."""
         while True:
             await self.proxy_restart.wait_back()
             try:

@@ -16,8 +16,8 @@ import asyncio
 import signal
 from typing import Any
 
-from agentcomm.net.hostile import SequenceGuard, reject_unstarted
-from agentcomm.net.lockstep import (
+from agentcomm.protocol.hostile import SequenceGuard, reject_unstarted
+from agentcomm.protocol.lockstep import (
     PROXY,
     ActBatch,
     EpisodeSpec,
@@ -28,8 +28,8 @@ from agentcomm.net.lockstep import (
     obs_body,
     sources_for,
 )
-from agentcomm.net.realtime import RealtimeReceiver
-from agentcomm.net.runtime import RoleConfig, Runtime, log
+from agentcomm.roles.realtime import RealtimeReceiver
+from agentcomm.transport.runtime import RoleConfig, Runtime, log
 from agentcomm.wire import (
     COORDINATOR,
     ENVIRONMENT,

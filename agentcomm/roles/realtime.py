@@ -25,7 +25,7 @@ import numpy as np
 
 from agentcomm.channel import rules
 from agentcomm.core import Inbox
-from agentcomm.net.lockstep import ENCODING_OF_BITS, EpisodeSpec, ProtocolError
+from agentcomm.protocol.lockstep import ENCODING_OF_BITS, EpisodeSpec, ProtocolError
 from agentcomm.wire import Header, encode_data, serial_newer
 
 #: Fraction of the step period after its observation at which an agent acts.
@@ -99,7 +99,7 @@ class RealtimeProxyEpisode:
     """The channel of one episode under the realtime clock (see the module docstring)."""
 
     def __init__(self, spec: EpisodeSpec, proxy: Any) -> None:
-        from agentcomm.net.lockstep import ProxyEpisode
+        from agentcomm.protocol.lockstep import ProxyEpisode
 
         self.base = base = ProxyEpisode(spec)   # channel, topology, load, outgoing()
         self.spec, self.proxy = spec, proxy

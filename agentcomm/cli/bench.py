@@ -1,8 +1,4 @@
-"""The ``agentcomm`` command line: a thin typer layer over the library.
-
-Every command validates its inputs through the library's settings objects, so an out-of-range
-value is refused with a message that names the valid range, and exits with status 2.
-"""
+"""``agentcomm bench``: the benchmark in process, and the summary table every run prints."""
 
 from __future__ import annotations
 
@@ -13,42 +9,17 @@ from collections import defaultdict
 from typing import Annotated
 
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from agentcomm import cli_options as opt
 from agentcomm.bench.conditions import ALL_DIMENSIONS, ALL_METHODS, ALL_TASKS, BenchSettings, expand
 from agentcomm.bench.results import check_output_dir, json_document, write_results
 from agentcomm.bench.sweep import BenchResults, run_bench
+from agentcomm.cli import options as opt
+from agentcomm.cli.output import err, fail, out, progress_bar
 from agentcomm.metrics import aurc
 from agentcomm.settings import DIMENSIONS, SettingsError
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
-                  help="AgentComm-Bench: cooperative agents under communication impairments.")
-err = Console(stderr=True)
-# Piped output gets a wide console, so tables are not cut to 80 columns in logs and CI.
-out = Console(width=None if sys.stdout.isatty() else 150)
 
-
-@app.callback()
-def root() -> None:
-    """AgentComm-Bench: cooperative agents under communication impairments, in process
-    (``bench``) or as Zenoh processes (``up``)."""
-
-
-def fail(message: str, code: int = 2) -> None:
-    err.print(f"[bold red]error:[/] {message}")
-    raise typer.Exit(code)
-
-
-def progress_bar(total: int, what: str, quiet: bool = False) -> Progress:
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn(what), TimeElapsedColumn(), console=err, transient=True,
-                    disable=quiet or not err.is_terminal)
-
-
-@app.command()
 def bench(
     task: Annotated[list[str] | None, typer.Option(
         "--task", help="cp | nav | search | all (repeatable)")] = None,
@@ -150,27 +121,5 @@ def print_summary(results: BenchResults, title: str = "agentcomm bench") -> None
     out.print(t)
 
 
-def _register_extensions() -> None:
-    """Commands that live with the code they drive (networked roles, recordings, reports)."""
-    import importlib
-
-    for name in ("agentcomm.net.commands", "agentcomm.record.commands",
-                 "agentcomm.report.commands"):
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name != name:
-                raise
-            continue
-        module.register(app)
-
-
-_register_extensions()
-
-
-def main() -> None:
-    app()
-
-
-if __name__ == "__main__":
-    main()
+def register(app: typer.Typer) -> None:
+    app.command()(bench)

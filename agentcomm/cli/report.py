@@ -1,4 +1,4 @@
-"""``agentcomm report`` and ``agentcomm paper`` (registered by :mod:`agentcomm.cli`)."""
+"""``agentcomm report`` and ``agentcomm paper``: tables and figures from results."""
 
 from __future__ import annotations
 
@@ -8,16 +8,14 @@ from typing import Annotated
 
 import typer
 
+from agentcomm.cli.bench import run_with_progress
+from agentcomm.cli.output import err, fail, progress_bar
+from agentcomm.cli.output import out as stdout
+
 
 def register(app: typer.Typer) -> None:
     app.command("report")(report)
     app.command("paper")(paper)
-
-
-def _cli():
-    from agentcomm import cli
-
-    return cli
 
 
 def report(
@@ -37,7 +35,6 @@ def report(
         "--out", help="report directory (default DIR/report)")] = None,
 ) -> None:
     """Tables (Markdown, CSV, LaTeX), figures (PNG, SVG) and report.md from bench results."""
-    cli = _cli()
     from agentcomm.bench.results import load_results
     from agentcomm.report import standard as std
     from agentcomm.report.build import Report, describe, merge, runtime_rows, standard_sections
@@ -47,13 +44,13 @@ def report(
     loaded = []
     for d in dirs:
         if not d.is_dir():
-            cli.fail(f"{d} is not a directory; give the --out directory of `agentcomm bench`")
+            fail(f"{d} is not a directory; give the --out directory of `agentcomm bench`")
         try:
             loaded.append(load_results(d))
         except (FileNotFoundError, ValueError, KeyError) as exc:
-            cli.fail(str(exc))
+            fail(str(exc))
     if not loaded[0].episodes:
-        cli.fail(f"{directory}/results.csv holds no episodes; re-run `agentcomm bench ... "
+        fail(f"{directory}/results.csv holds no episodes; re-run `agentcomm bench ... "
                  f"--out {directory}`")
     results = merge(loaded)
     target = out or directory / "report"
@@ -69,7 +66,7 @@ def report(
         except std.MissingConditions as exc:
             lines = "\n".join(f"  - {m}" for m in exc.missing)
             cmds = "\n".join(f"  {c}" for c in exc.commands)
-            cli.fail(f"the R1-R5 block needs conditions {directory} does not hold:\n{lines}\n"
+            fail(f"the R1-R5 block needs conditions {directory} does not hold:\n{lines}\n"
                      f"produce them with:\n{cmds}\nthen `agentcomm report {directory} --standard "
                      f"--with <each out dir>`, or let `agentcomm report {directory} --standard "
                      "--run-missing` run them")
@@ -78,8 +75,8 @@ def report(
         path.write_text(text)
         for _heading, table in std.tables(data):
             table.write(target / "tables")
-        cli.err.print(f"wrote {path}")
-        cli.out.print(text, markup=False, highlight=False)
+        err.print(f"wrote {path}")
+        stdout.print(text, markup=False, highlight=False)
         return
 
     started = time.perf_counter()
@@ -97,25 +94,24 @@ def report(
         try:
             fa = _failures_with_progress(results)
         except (ValueError, TypeError, ImportError) as exc:
-            cli.err.print(f"[yellow]note:[/] failure modes skipped: cannot re-run the episodes "
+            err.print(f"[yellow]note:[/] failure modes skipped: cannot re-run the episodes "
                           f"({exc}); use --no-failures to silence this")
         if job.parallel:
             figs = job.result()[0]
     standard_sections(rep, data, failures=fa, runtimes=runtime_rows(directory, results),
                       figures=figs)
     path = rep.write(describe(results, str(directory)))
-    cli.err.print(f"wrote {path} ({time.perf_counter() - started:.1f} s)")
+    err.print(f"wrote {path} ({time.perf_counter() - started:.1f} s)")
     for x in rep.lacks:
-        cli.err.print(f"[yellow]note:[/] {x}")
+        err.print(f"[yellow]note:[/] {x}")
 
 
 def _failures_with_progress(results):
-    cli = _cli()
     from agentcomm.report.failuremodes import analyse
 
     s = results.settings
     total = len(s.tasks) * len(s.methods) * len(s.conditions()) * s.episodes
-    with cli.progress_bar(total, "episodes (traced)") as bar:
+    with progress_bar(total, "episodes (traced)") as bar:
         job = bar.add_task("failure modes", total=total)
         fa = analyse(results, progress=lambda n, label: bar.update(job, advance=n,
                                                                     description=label))
@@ -129,7 +125,6 @@ def _run_needs(data, needs, out_root: Path):
     from agentcomm.bench.results import write_results
     from agentcomm.settings import DIMENSIONS
 
-    cli = _cli()
     base = data.results.settings
     out = []
     for n in needs:
@@ -137,9 +132,9 @@ def _run_needs(data, needs, out_root: Path):
         sev = int(n.severity) if DIMENSIONS[n.dim].integer else float(n.severity)
         settings = replace(base, tasks=n.tasks, methods=tuple(data.methods), sweep=(),
                            channel=replace(base.channel, **{field: sev}))
-        res = cli.run_with_progress(settings)
+        res = run_with_progress(settings)
         write_results(res, out_root / n.slug)
-        cli.err.print(f"ran {n.slug}: {len(res.episodes)} episodes in {res.seconds:.2f} s "
+        err.print(f"ran {n.slug}: {len(res.episodes)} episodes in {res.seconds:.2f} s "
                       f"-> {out_root / n.slug}")
         out.append(res)
     return out
@@ -153,16 +148,15 @@ def paper(
         "--failures/--no-failures", help="tabulate failure modes of the main sweep")] = True,
 ) -> None:
     """Run every published experiment (SPEC.md §7) and write one report: OUT/report/report.md."""
-    cli = _cli()
     from agentcomm.report.paper import PaperPlan, run_paper
     from agentcomm.settings import SettingsError
 
     try:
         plan = PaperPlan(episodes=episodes, seed=seed, failures=failures)
     except (SettingsError, ValueError) as exc:
-        cli.fail(str(exc))
+        fail(str(exc))
     started = time.perf_counter()
-    with cli.progress_bar(plan.total_episodes(), "episodes") as bar:
+    with progress_bar(plan.total_episodes(), "episodes") as bar:
         job = bar.add_task("paper", total=plan.total_episodes())
 
         def tick(n: int, label: str) -> None:
@@ -170,4 +164,4 @@ def paper(
 
         path = run_paper(plan, out, progress=tick)
         bar.update(job, completed=plan.total_episodes())
-    cli.err.print(f"wrote {path} ({time.perf_counter() - started:.1f} s in total)")
+    err.print(f"wrote {path} ({time.perf_counter() - started:.1f} s in total)")

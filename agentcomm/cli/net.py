@@ -1,5 +1,5 @@
 """Command-line commands of the networked emulator: ``up``, ``env``, ``coordinator``,
-``agent``, ``proxy`` and ``router`` (registered on the ``agentcomm`` app by agentcomm.cli)."""
+``agent``, ``proxy`` and ``router`` (registered by :mod:`agentcomm.cli.main`)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,9 @@ from typing import Annotated
 
 import typer
 
-from agentcomm import cli_options as opt
+from agentcomm.cli import options as opt
+from agentcomm.cli.bench import print_summary
+from agentcomm.cli.output import err, fail, progress_bar
 from agentcomm.settings import SettingsError
 
 Connect = Annotated[list[str] | None, typer.Option(
@@ -41,40 +43,35 @@ ZenohConfig = Annotated[str | None, typer.Option(
          "settings; docs/security.md")]
 
 
-def _fail(message: str, code: int = 2) -> None:
-    from agentcomm.cli import fail
-    fail(message, code)
-
-
 def _zenoh_config(path) -> None:
-    from agentcomm.net.security import ZenohConfigError, use
-    from agentcomm.net.session import NetError, check_environment
+    from agentcomm.transport.security import ZenohConfigError, use
+    from agentcomm.transport.session import NetError, check_environment
     try:
         use(path)  # also for the processes this one starts ($AGENTCOMM_ZENOH_CONFIG)
         check_environment()  # $AGENTCOMM_LEASE_MS / $AGENTCOMM_SHM, before any process starts
     except (ZenohConfigError, NetError) as exc:
-        _fail(str(exc))
+        fail(str(exc))
 
 
 def _endpoints(listen, connect, mode=None, multicast=False):
-    from agentcomm.net.session import NetError, endpoints
+    from agentcomm.transport.session import NetError, endpoints
     try:
         return endpoints(listen, connect, mode=mode, multicast=multicast)
     except NetError as exc:
-        _fail(str(exc))
+        fail(str(exc))
 
 
 def _check_run(run: str) -> str:
-    from agentcomm.net.keys import check_run
+    from agentcomm.transport.keys import check_run
     try:
         return check_run(run)
     except ValueError as exc:
-        _fail(str(exc))
+        fail(str(exc))
 
 
 def _check_clock(clock: str) -> None:
     if clock not in ("lockstep", "realtime"):
-        _fail(f"--clock {clock!r}: choose lockstep or realtime")
+        fail(f"--clock {clock!r}: choose lockstep or realtime")
 
 
 def _bench_settings(task, method, channel, episodes, seed, agents, param, sweep=None):
@@ -106,7 +103,7 @@ def _channel(latency_ms, loss, burst, bandwidth, budget, async_steps, stale_step
 
 def _role_config(role, ident, run, listen, connect, parent_pid, timeout, multicast,
                  claims=None, options=None):
-    from agentcomm.net.runtime import RoleConfig
+    from agentcomm.transport.runtime import RoleConfig
     return RoleConfig(role=role, ident=ident, run=_check_run(run),
                       endpoints=_endpoints(listen, connect, multicast=multicast),
                       claims=claims or {}, parent_pid=parent_pid, timeout=timeout,
@@ -146,25 +143,24 @@ def up(
 ) -> None:
     """Run episodes with every role as its own process over Zenoh (loopback by default)."""
     _zenoh_config(zenoh_config)
-    from agentcomm.cli import err, print_summary, progress_bar
-    from agentcomm.net.keys import ROLES, new_run_id
-    from agentcomm.net.supervisor import UpOptions, run_up
+    from agentcomm.roles.supervisor import UpOptions, run_up
+    from agentcomm.transport.keys import ROLES, new_run_id
 
     _check_clock(clock)
     wanted = tuple(r.strip() for r in roles.split(",") if r.strip())
     bad = [r for r in wanted if r not in ROLES]
     if bad or not wanted:
-        _fail(f"--roles {roles!r}: choose among {', '.join(ROLES)} (comma-separated)")
+        fail(f"--roles {roles!r}: choose among {', '.join(ROLES)} (comma-separated)")
     if concurrency < 1:
-        _fail(f"--concurrency {concurrency} must be at least 1")
+        fail(f"--concurrency {concurrency} must be at least 1")
     if timeout <= 0:
-        _fail(f"--timeout {timeout} must be positive")
+        fail(f"--timeout {timeout} must be positive")
     try:
         channel = _channel(latency_ms, loss, burst, bandwidth, budget, async_steps,
                            stale_steps, conflict, step_ms)
         settings = _bench_settings(task, method, channel, episodes, seed, agents, param, sweep)
     except (SettingsError, ValueError, TypeError) as exc:
-        _fail(str(exc))
+        fail(str(exc))
     given = ["method"] if method else []
     if not channel.is_clean():
         given.append("channel")
@@ -177,7 +173,7 @@ def up(
                      listen=tuple(listen or ()), connect=tuple(connect or ()),
                      concurrency=concurrency, clock=clock, timeout=timeout,
                      given=tuple(given), record=record)
-    from agentcomm.net.plan import plan_episodes
+    from agentcomm.protocol.plan import plan_episodes
     total = len(plan_episodes(settings))
     with progress_bar(total, "episodes", quiet=as_json) as bar:
         job = bar.add_task(f"up {opts.run}", total=total)
@@ -213,7 +209,7 @@ def env(
 ) -> None:
     """The environment role: drives the episodes (world, step clock, scoring)."""
     _zenoh_config(zenoh_config)
-    from agentcomm.net import environment
+    from agentcomm.roles import environment
 
     _check_clock(clock)
     if plan is not None:
@@ -224,7 +220,7 @@ def env(
                                stale_steps, conflict, step_ms)
             settings = _bench_settings(task, method, channel, episodes, seed, agents, param, sweep)
         except (SettingsError, ValueError, TypeError) as exc:
-            _fail(str(exc))
+            fail(str(exc))
         given = (["method"] if method else []) + ([] if channel.is_clean() else ["channel"])
         options = {"plan": settings.to_dict(), "concurrency": concurrency, "clock": clock,
                    "given": given}
@@ -238,14 +234,13 @@ def env(
             sys.stdout.write(json.dumps(json_document(results, processes=[
                 {"role": "env", "id": "env", "pid": os.getpid()}])) + "\n")
         else:
-            from agentcomm.cli import print_summary
             print_summary(results, title="agentcomm up")
     _exit(code)
 
 
 def _run_role(coro):
-    from agentcomm.net.runtime import RoleFailure
-    from agentcomm.net.session import NetError
+    from agentcomm.transport.runtime import RoleFailure
+    from agentcomm.transport.session import NetError
     profile_dir = os.environ.get("AGENTCOMM_PROFILE")
     try:
         if profile_dir:  # benchmarks/net_speed.py --profile: one cProfile dump per role
@@ -258,9 +253,9 @@ def _run_role(coro):
                 prof.dump_stats(os.path.join(profile_dir, f"{role}-{os.getpid()}.prof"))
         return asyncio.run(coro)
     except (NetError, RoleFailure) as exc:
-        _fail(str(exc), 1)
+        fail(str(exc), 1)
     except KeyboardInterrupt:
-        _fail("interrupted", 130)
+        fail("interrupted", 130)
 
 
 def _node_claims(method, param):
@@ -283,7 +278,7 @@ def coordinator(
 ) -> None:
     """The coordinator role (NAV and SEARCH directives)."""
     _zenoh_config(zenoh_config)
-    from agentcomm.net import node
+    from agentcomm.roles import node
     from agentcomm.wire import COORDINATOR
     config = _role_config("coordinator", "coordinator", run, listen, connect, parent_pid,
                           timeout, multicast, claims=_node_claims(method, param))
@@ -301,9 +296,9 @@ def agent(
 ) -> None:
     """One agent role."""
     _zenoh_config(zenoh_config)
-    from agentcomm.net import node
+    from agentcomm.roles import node
     if not 0 <= ident < 250:
-        _fail(f"--id {ident} is out of range: valid range is 0 to 249")
+        fail(f"--id {ident} is out of range: valid range is 0 to 249")
     config = _role_config("agent", str(ident), run, listen, connect, parent_pid, timeout,
                           multicast, claims=_node_claims(method, param))
     _exit(_run_role(node.run(config, ident)))
@@ -323,14 +318,14 @@ def proxy(
 ) -> None:
     """The channel proxy role: impairs every copy on the wire (and records)."""
     _zenoh_config(zenoh_config)
-    from agentcomm.net import proxy as proxy_mod
-    from agentcomm.net.hooks import load_observer
+    from agentcomm.protocol.hooks import load_observer
+    from agentcomm.roles import proxy as proxy_mod
     try:
         channel = _channel(latency_ms, loss, burst, bandwidth, budget, async_steps,
                            stale_steps, conflict, step_ms)
         obs = load_observer(observer, record, run)
     except (SettingsError, ValueError, TypeError) as exc:
-        _fail(str(exc))
+        fail(str(exc))
     claims = {} if channel.is_clean() else {"channel": channel.to_dict()}
     config = _role_config("proxy", "proxy", run, listen, connect, parent_pid, timeout,
                           multicast, claims=claims)
@@ -346,12 +341,12 @@ def router(
     import signal
     import threading
 
-    from agentcomm.net.session import NetError, open_session
+    from agentcomm.transport.session import NetError, open_session
     ep = _endpoints(listen or ["tcp/0.0.0.0:7447"], connect, mode="router", multicast=multicast)
     try:
         session = open_session(ep)
     except NetError as exc:
-        _fail(str(exc), 1)
+        fail(str(exc), 1)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

@@ -28,10 +28,10 @@ from typing import Any
 
 from agentcomm.bench.conditions import BenchSettings
 from agentcomm.bench.sweep import BenchResults, EpisodeRecord, summarize_records
-from agentcomm.net.keys import ROLES
-from agentcomm.net.plan import needs_coordinator, plan_episodes
-from agentcomm.net.runtime import RoleConfig, RoleFailure, Runtime
-from agentcomm.net.session import SHM_ENV, Endpoints, endpoints, free_port
+from agentcomm.protocol.plan import needs_coordinator, plan_episodes
+from agentcomm.transport.keys import ROLES
+from agentcomm.transport.runtime import RoleConfig, RoleFailure, Runtime
+from agentcomm.transport.session import SHM_ENV, Endpoints, endpoints, free_port
 from agentcomm.wire import WireError, decode_control
 
 GRACE_S = 3.0
@@ -192,7 +192,7 @@ class Supervisor:
             if self.inflight:
                 self.last_inflight = self.inflight
             self.total = body.get("total", self.total) or self.total
-        elif what == "failed":  # an attempt the environment gave up (agentcomm.net.faults)
+        elif what == "failed":  # an attempt the environment gave up (agentcomm.roles.faults)
             self.failed.append([header.episode, body.get("step", 0)])
         elif what == "error":
             self.env_error = body.get("message", "unknown error")

@@ -8,7 +8,7 @@ from typing import Any
 
 from agentcomm.bench.conditions import BenchSettings, Condition
 from agentcomm.bench.sweep import EpisodeRecord
-from agentcomm.net.lockstep import EpisodeSpec
+from agentcomm.protocol.lockstep import EpisodeSpec
 from agentcomm.settings import ChannelSettings, SettingsError
 from agentcomm.tasks import make_task
 from agentcomm.wire import COORDINATOR

@@ -35,7 +35,7 @@ from agentcomm.channel import Channel
 from agentcomm.channel.core import ChannelParams, Delivery, Transmission
 from agentcomm.core import EncodeContext, Inbox, Method, Outgoing, Task, Topology
 from agentcomm.methods import make_method
-from agentcomm.net.codec import pack_array, unpack_array
+from agentcomm.protocol.codec import pack_array, unpack_array
 from agentcomm.settings import ChannelSettings
 from agentcomm.tasks import make_task
 from agentcomm.wire import (

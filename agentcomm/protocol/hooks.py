@@ -84,12 +84,13 @@ def load_observer(spec: str | None, record: str | None, run: str) -> ProxyObserv
     factory = getattr(module, attr or "make_proxy_observer", None)
     if factory is None:
         raise ValueError(f"{mod_name!r} has no {attr or 'make_proxy_observer'!r}: recording "
-                         "needs a factory returning a ProxyObserver (agentcomm/net/hooks.py)")
+                         "needs a factory returning a ProxyObserver (agentcomm/protocol/hooks.py)")
     obs = factory(run=run, path=record)
     for name in ("on_episode_start", "on_raw", "on_transmit", "on_deliver", "on_truth",
                  "on_episode_end", "close"):
         if not callable(getattr(obs, name, None)):
-            raise ValueError(f"observer from {spec} lacks {name}() (see agentcomm/net/hooks.py)")
+            raise ValueError(f"observer from {spec} lacks {name}() "
+                             "(see agentcomm/protocol/hooks.py)")
     if not hasattr(obs, "wants_truth"):
         obs.wants_truth = True
     return obs

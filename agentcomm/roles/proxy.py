@@ -1,6 +1,6 @@
 """The channel proxy process: every copy on ``tx/*`` goes through the channel rules here.
 
-Per episode it keeps one :class:`~agentcomm.net.lockstep.ProxyEpisode` (one
+Per episode it keeps one :class:`~agentcomm.protocol.lockstep.ProxyEpisode` (one
 :class:`~agentcomm.channel.Channel` with E = 1, so every draw is the in-process one).  When
 every sender of an episode has ended a step, the proxy runs the channel for it and publishes
 the handed copies on ``rx/<receiver>`` followed by an END_OF_STEP to every receiver.  After
@@ -12,11 +12,11 @@ from __future__ import annotations
 import os
 from typing import Any
 
-from agentcomm.net.hooks import NullObserver, ProxyObserver
-from agentcomm.net.hostile import SequenceGuard, reject_unstarted, rejection_report
-from agentcomm.net.lockstep import PROXY, EpisodeSpec, ProtocolError, ProxyEpisode, control
-from agentcomm.net.runtime import RoleConfig, Runtime, log
+from agentcomm.protocol.hooks import NullObserver, ProxyObserver
+from agentcomm.protocol.hostile import SequenceGuard, reject_unstarted, rejection_report
+from agentcomm.protocol.lockstep import PROXY, EpisodeSpec, ProtocolError, ProxyEpisode, control
 from agentcomm.settings import ChannelSettings
+from agentcomm.transport.runtime import RoleConfig, Runtime, log
 from agentcomm.wire import ENVIRONMENT, Header, Kind, WireError, decode_control, decode_data
 
 MAX_EARLY = 100_000
@@ -53,7 +53,7 @@ class Proxy:
         if spec.clock != "realtime":
             self.guards[spec.episode] = SequenceGuard()
         if spec.clock == "realtime":
-            from agentcomm.net.realtime import RealtimeProxyEpisode
+            from agentcomm.roles.realtime import RealtimeProxyEpisode
             self.episodes[spec.episode] = RealtimeProxyEpisode(spec, self)
         else:
             self.episodes[spec.episode] = ProxyEpisode(spec)

@@ -1,6 +1,6 @@
 """``agentcomm info | inspect | replay | analyze | recover``: the recording commands.
 
-Registered on the main typer app by :func:`register` (agentcomm/cli.py finds this module).
+Registered on the main typer app by :func:`register` (:mod:`agentcomm.cli.main`).
 Every problem with the file or the options is reported on stderr with the fix, exit status 2.
 """
 
@@ -12,23 +12,15 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from agentcomm.cli.output import err, fail, out
 from agentcomm.record import schemas as S
 from agentcomm.record.reader import Recording, RecordingError, ScanStatus, messages
 
-err = Console(stderr=True, width=None if sys.stderr.isatty() else 120)
-out = Console(width=None if sys.stdout.isatty() else 160)
-
 File = Annotated[Path, typer.Argument(help="an agentcomm .mcap recording", show_default=False)]
 Json = Annotated[bool, typer.Option("--json", help="print one JSON document on stdout, only")]
-
-
-def _fail(message: str, code: int = 2) -> None:
-    err.print(f"[bold red]error:[/] {escape(message)}")
-    raise typer.Exit(code)
 
 
 def _warn_unfinished(path: Path, status: ScanStatus) -> None:
@@ -45,11 +37,11 @@ def _load(path: Path, *, wire: bool = False, quiet: bool = False) -> Recording:
     try:
         rec = Recording.load(path, wire=wire)
     except RecordingError as exc:
-        _fail(str(exc))
+        fail(str(exc))
     if not quiet:
         _warn_unfinished(path, rec.status)
     if not rec.episodes and not rec.status.messages:
-        _fail(f"{path} holds no messages (nothing was recorded before it ended); "
+        fail(f"{path} holds no messages (nothing was recorded before it ended); "
               "nothing to do")
     return rec
 
@@ -66,7 +58,7 @@ def info(path: File, as_json: Json = False) -> None:
 
     rec = _load(path, quiet=as_json)
     doc = summary(rec)
-    from agentcomm.net.hostile import recorded_rejections
+    from agentcomm.record.rejections import recorded_rejections
     doc["rejections"] = recorded_rejections(path, doc["channels"])  # per role, by kind
     if as_json:
         if not rec.status.finished:
@@ -209,19 +201,19 @@ def inspect(
     Filter by episode, link, event and step range; --format ndjson for one JSON per line.
     """
     if fmt not in ("table", "ndjson"):
-        _fail(f"--format {fmt!r}: choose table or ndjson")
+        fail(f"--format {fmt!r}: choose table or ndjson")
     try:
         links = {S.normalise_link(x) for x in link} if link else None
     except ValueError as exc:
-        _fail(str(exc))
+        fail(str(exc))
     events = None
     if event:
         bad = [e for e in event if e not in _INSPECT_EVENTS]
         if bad:
-            _fail(f"unknown --event {', '.join(bad)}; choose from {', '.join(_INSPECT_EVENTS)}")
+            fail(f"unknown --event {', '.join(bad)}; choose from {', '.join(_INSPECT_EVENTS)}")
         events = set(event)
     if start is not None and end is not None and end < start:
-        _fail(f"--end {end} is before --start {start}")
+        fail(f"--end {end} is before --start {start}")
     episodes = set(episode) if episode else None
     status = ScanStatus()
     rows: list[tuple[str, dict[str, Any]]] = []
@@ -252,7 +244,7 @@ def inspect(
                 cut = True
                 break
     except RecordingError as exc:
-        _fail(str(exc))
+        fail(str(exc))
     if not cut:
         _warn_unfinished(path, status)
     if links is not None and not links & seen_links and seen_links:
@@ -276,13 +268,13 @@ def inspect(
 # --- replay -------------------------------------------------------------------------------------
 
 def _params(items: list[str] | None) -> dict[str, Any]:
-    from agentcomm.cli_options import _value
+    from agentcomm.cli.options import _value
 
     out_: dict[str, Any] = {}
     for item in items or []:
         k, eq, v = item.partition("=")
         if not eq or not k:
-            _fail(f"--param {item!r} must look like KEY=VALUE, e.g. lambda=0.5")
+            fail(f"--param {item!r} must look like KEY=VALUE, e.g. lambda=0.5")
         out_[k] = _value(v)
     return out_
 
@@ -319,28 +311,28 @@ def replay(
     """
     if play:
         if method or param or episode or as_json:
-            _fail("--play re-publishes the recorded deliveries as they were: --method, "
+            fail("--play re-publishes the recorded deliveries as they were: --method, "
                   "--param, --episode and --json do not apply to it")
         _play(path, rate, loop, start_offset, run, connect, listen)
         return
     if rate != 1.0 or loop or start_offset or run or connect or listen:
-        _fail("--rate, --loop, --start-offset, --run, --connect and --listen apply to --play "
+        fail("--rate, --loop, --start-offset, --run, --connect and --listen apply to --play "
               "only; add --play")
     from agentcomm.record.replay import ReplayError
     from agentcomm.record.replay import replay as do_replay
 
     params = _params(param)
     if params and method is None:
-        _fail("--param needs --method (the recorded method runs with its recorded parameters)")
+        fail("--param needs --method (the recorded method runs with its recorded parameters)")
     rec = _load(path, quiet=as_json)
     try:
         result = do_replay(rec, method, params, episodes=set(episode) if episode else None)
     except (ReplayError, ValueError, TypeError) as exc:
-        _fail(str(exc))
+        fail(str(exc))
     for eid, why in result.skipped.items():
         err.print(f"[yellow]skipped episode {eid}:[/] {why}")
     if not result.outcomes:
-        _fail("no episode could be replayed" + (f" (episodes {sorted(episode)} not in the file)"
+        fail("no episode could be replayed" + (f" (episodes {sorted(episode)} not in the file)"
                                                 if episode else ""))
     unchecked = [o for o in result.outcomes if o.recorded is None]
     if as_json:
@@ -393,15 +385,15 @@ def _play(path: Path, rate: float, loop: bool, start_offset: float, run: str | N
     from agentcomm.record.play import PlayError, play
 
     if rate <= 0:
-        _fail(f"--rate {rate} must be > 0")
+        fail(f"--rate {rate} must be > 0")
     if start_offset < 0:
-        _fail(f"--start-offset {start_offset} must be >= 0")
+        fail(f"--start-offset {start_offset} must be >= 0")
     try:
         n = play(path, rate=rate, loop=loop, start_offset=start_offset, run=run,
                  connect=connect, listen=listen,
                  progress=lambda msg: err.print(msg))
     except (PlayError, RecordingError) as exc:
-        _fail(str(exc))
+        fail(str(exc))
     except KeyboardInterrupt:
         raise typer.Exit(130) from None
     err.print(f"published {n:,} deliveries")
@@ -431,7 +423,7 @@ def analyze(
     try:
         result = do_analyze(rec)
     except (ReplayError, ValueError) as exc:
-        _fail(str(exc))
+        fail(str(exc))
     for eid, why in result.skipped.items():
         err.print(f"[yellow]skipped episode {eid}:[/] {why}")
     if result.truth_mismatches:
@@ -490,14 +482,14 @@ def recover(
 
     target = output or default_output(path)
     if target.resolve() == path.resolve():
-        _fail("-o must differ from the input file (the input is read while the output is "
+        fail("-o must differ from the input file (the input is read while the output is "
               "written); rename afterwards")
     try:
         res = do_recover(path, target)
     except RecordingError as exc:
-        _fail(str(exc))
+        fail(str(exc))
     except OSError as exc:
-        _fail(f"cannot write {target}: {exc}")
+        fail(f"cannot write {target}: {exc}")
     st = res.status
     doc = {"file": str(path), "output": str(res.output), "was_finished": st.finished,
            "chunks": st.chunks, "messages": res.messages, "metadata": res.metadata,

@@ -21,10 +21,10 @@ from typing import Any
 
 import zenoh
 
-from agentcomm.net.bridge import Bridge
-from agentcomm.net.framing import is_frame, pack_frame, unpack_frame
-from agentcomm.net.keys import Keys
-from agentcomm.net.session import Endpoints, NetError, block_publisher, open_session
+from agentcomm.protocol.framing import is_frame, pack_frame, unpack_frame
+from agentcomm.transport.bridge import Bridge
+from agentcomm.transport.keys import Keys
+from agentcomm.transport.session import Endpoints, NetError, block_publisher, open_session
 from agentcomm.wire import WireError
 
 DEFAULT_TIMEOUT = 30.0
@@ -74,7 +74,7 @@ class Runtime:
         self._outbox: dict[str, list[bytes]] = {}
         self._flush_scheduled = False
         self._last_log = 0.0
-        from agentcomm.net.hostile import RejectLedger
+        from agentcomm.protocol.hostile import RejectLedger
         self.rejections = RejectLedger()  # by kind; published on ctl/rejected/<role>/<id>
 
     # -- lifecycle ------------------------------------------------------------------------------
@@ -128,7 +128,7 @@ class Runtime:
         self._declared.append(tok)
 
     def _on_stop(self, key: str, payload: bytes) -> None:
-        from agentcomm.net.hostile import stop_problem
+        from agentcomm.protocol.hostile import stop_problem
         why = stop_problem(payload)  # garbage on ctl/stop must not stop anyone
         if why is not None:
             self.reject(f"{key}: {why}")
@@ -172,7 +172,7 @@ class Runtime:
 
     def put(self, key: str, payload: bytes) -> None:
         """Publish ``payload`` on ``key``; messages for one key within one loop iteration go
-        out together as one frame (agentcomm/net/framing.py) unless frames are off."""
+        out together as one frame (agentcomm/protocol/framing.py) unless frames are off."""
         if not self.frames:
             self._put_now(key, payload)
             return
@@ -234,7 +234,7 @@ class Runtime:
     def publish_rejections(self) -> None:
         """Publish the rejection counts by kind on ``ctl/rejected/<role>/<id>`` (the proxy
         hands them to its recorder)."""
-        from agentcomm.net.hostile import rejection_report
+        from agentcomm.protocol.hostile import rejection_report
         c = self.config
         self.put(self.keys.ctl(f"rejected/{c.role}/{c.ident}"),
                  rejection_report(c.role, c.ident, os.getpid(), self.rejections))

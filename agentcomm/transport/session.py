@@ -88,7 +88,7 @@ class Endpoints:
             raise NetError(f"zenoh mode {self.mode!r}: choose peer, client or router")
         if self.mode == "client" and not self.connect:
             raise NetError("a client session needs --connect ENDPOINT (e.g. tcp/hostA:7447)")
-        from agentcomm.net.security import ZenohConfigError, base_config
+        from agentcomm.transport.security import ZenohConfigError, base_config
         try:  # the --zenoh-config file (TLS, auth, ACL) is the base; our settings go on top
             c = base_config()
         except ZenohConfigError as exc:
@@ -134,7 +134,7 @@ def open_session(ep: Endpoints) -> zenoh.Session:
     try:
         return zenoh.open(ep.config())
     except zenoh.ZError as exc:
-        from agentcomm.net.security import explain_open_failure
+        from agentcomm.transport.security import explain_open_failure
         raise NetError(explain_open_failure(ep.mode, ep.connect, ep.listen, str(exc))) from None
 
 

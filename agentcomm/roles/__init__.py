@@ -1,0 +1,16 @@
+"""The role processes, as asyncio shells over :mod:`agentcomm.protocol` and
+:mod:`agentcomm.transport`:
+
+=================  ===========================  ===============================
+role               logic                        process entry point
+=================  ===========================  ===============================
+environment        :mod:`.environment`          ``python -m environment``
+coordinator        :mod:`.node`                 ``python -m coordinator``
+agent *k*          :mod:`.node`                 ``python -m agents``
+channel proxy      :mod:`.proxy`                ``python -m channel_proxy``
+supervisor (up)    :mod:`.supervisor`           ``agentcomm up``
+=================  ===========================  ===============================
+
+:mod:`.faults` handles a lost proxy; :mod:`.realtime` the realtime clock's receivers and
+proxy timers.
+"""
