@@ -4,7 +4,8 @@ Everything here is a pure function of its arguments (no I/O, no global state) so
 come out of the benchmark, the report and the tests.  The Student t quantile is implemented
 locally (scipy is not a dependency): exact closed forms for df = 1, 2 and a safeguarded Newton
 iteration on the regularized incomplete beta function (continued fraction, Numerical Recipes
-``betacf``) otherwise.
+``betacf``) otherwise; the same tail gives the p-values of the paired t-tests behind the
+statistical ranks (:func:`stat_ranks`).
 """
 
 from __future__ import annotations
@@ -22,8 +23,12 @@ __all__ = [
     "aurc",
     "kendall_tau",
     "npd",
+    "npd_ci",
+    "paired_p_value",
     "rank_stability",
     "ranks",
+    "stat_rank_stability",
+    "stat_ranks",
     "summarize",
     "t_quantile",
 ]
@@ -326,21 +331,151 @@ def rank_stability(
             raise ValueError(
                 f"rank_stability: {len(sev)} severities given for {n_levels} levels per method"
             )
-    table: list[tuple[float, ...]] = []
-    for k in range(n_levels):
-        r = ranks({m: curves[m][k] for m in methods})
-        table.append(tuple(r[m] for m in methods))
+    table = [tuple(ranks({m: curves[m][k] for m in methods})[m] for m in methods)
+             for k in range(n_levels)]
+    return _stability(methods, sev, table)
+
+
+def _stability(methods: tuple[str, ...], sev: tuple[float, ...],
+               table: Sequence[tuple[float, ...]]) -> RankStability:
+    """Rank changes between adjacent levels and Kendall tau-b clean vs harshest."""
     changes = sum(
         1
-        for k in range(n_levels - 1)
+        for k in range(len(table) - 1)
         for i in range(len(methods))
         if table[k][i] != table[k + 1][i]
     )
-    tau = kendall_tau(table[0], table[-1])
     return RankStability(
         methods=methods,
         severities=sev,
         ranks=tuple(table),
-        tau_clean_vs_max=tau,
+        tau_clean_vs_max=kendall_tau(table[0], table[-1]),
         rank_changes=changes,
     )
+
+
+# --------------------------------------------------------------------------------------------
+# Statistical ranks: paired t-tests over the shared seeds, Holm-corrected
+# --------------------------------------------------------------------------------------------
+
+#: Significance level of the rank tests (two-sided, family-wise over one ranking's pairs).
+RANK_ALPHA = 0.05
+
+
+def paired_p_value(a: Mapping[int, float], b: Mapping[int, float]) -> float:
+    """Two-sided p-value that ``a`` and ``b`` have the same mean.
+
+    ``a`` and ``b`` map an episode's seed to its score.  Methods of one benchmark run the same
+    seeds (the same scenes), so the test is paired over the seeds both hold: a paired t-test on
+    the per-seed differences.  Differences that are all 0 give 1 (indistinguishable); a constant
+    non-zero difference gives 0 (separated on every seed).  With fewer than 2 shared seeds it
+    falls back to Welch's unpaired t-test; with fewer than 2 episodes a side it returns 1 (no
+    spread can be estimated, so nothing can be separated).
+    """
+    common = sorted(set(a) & set(b))
+    if len(common) >= 2:
+        d = np.array([float(a[s]) - float(b[s]) for s in common])
+        mean, sd, n = float(d.mean()), float(d.std(ddof=1)), d.size
+        if sd == 0.0:
+            return 1.0 if mean == 0.0 else 0.0
+        t = abs(mean) / (sd / math.sqrt(n))
+        return min(1.0, 2.0 * _t_upper_tail(t, float(n - 1)))
+    x = np.array(list(a.values()), float)
+    y = np.array(list(b.values()), float)
+    if x.size < 2 or y.size < 2:
+        return 1.0
+    vx, vy = float(x.var(ddof=1)) / x.size, float(y.var(ddof=1)) / y.size
+    diff = float(x.mean() - y.mean())
+    if vx + vy == 0.0:
+        return 1.0 if diff == 0.0 else 0.0
+    df = (vx + vy) ** 2 / (vx**2 / (x.size - 1) + vy**2 / (y.size - 1))
+    return min(1.0, 2.0 * _t_upper_tail(abs(diff) / math.sqrt(vx + vy), df))
+
+
+def stat_ranks(samples: Mapping[str, Mapping[int, float]],
+               alpha: float = RANK_ALPHA) -> dict[str, float]:
+    """Statistical ranks, 1 = best: 1 + the number of methods significantly better.
+
+    ``samples[method]`` maps seed -> score.  Every pair of methods is compared with
+    :func:`paired_p_value`; the p-values of all pairs of this ranking are Holm-corrected
+    (family-wise error ``alpha``), and a method is "better" than another only if its mean is
+    higher and the corrected test rejects.  Methods that cannot be separated therefore share a
+    rank, and a difference within the noise never changes a rank.  Keeps the input key order.
+    """
+    if not 0.0 < alpha < 1.0:
+        raise ValueError(f"stat_ranks: alpha must be in (0, 1), got {alpha!r}")
+    methods = list(samples)
+    empty = [m for m in methods if not samples[m]]
+    if empty:
+        raise ValueError(f"stat_ranks: no scores for {empty}")
+    means = {m: float(np.mean(list(samples[m].values()))) for m in methods}
+    if any(math.isnan(v) for v in means.values()):
+        raise ValueError("stat_ranks: NaN score")
+    pairs = [(i, j) for i in range(len(methods)) for j in range(i + 1, len(methods))]
+    pvals = [paired_p_value(samples[methods[i]], samples[methods[j]]) for i, j in pairs]
+    separated = set()
+    for k, idx in enumerate(sorted(range(len(pairs)), key=lambda q: pvals[q])):
+        if pvals[idx] > alpha / (len(pairs) - k):   # Holm: stop at the first non-rejection
+            break
+        separated.add(pairs[idx])
+    better = dict.fromkeys(methods, 0)
+    for i, j in separated:
+        a, b = methods[i], methods[j]
+        if means[a] > means[b]:
+            better[b] += 1
+        elif means[b] > means[a]:
+            better[a] += 1
+    return {m: float(1 + better[m]) for m in methods}
+
+
+def stat_rank_stability(
+    samples: Mapping[str, Sequence[Mapping[int, float]]],
+    severities: Sequence[float] | None = None,
+    alpha: float = RANK_ALPHA,
+) -> RankStability:
+    """:func:`rank_stability` with :func:`stat_ranks` at every level (same validation):
+    ``samples[method][k]`` maps seed -> score at level ``k``.  A rank change is then a change
+    the tests can see, and Kendall tau compares statistical rankings."""
+    methods = tuple(samples.keys())
+    if len(methods) < 2:
+        raise ValueError(f"rank_stability: need at least 2 methods, got {len(methods)}")
+    lengths = {m: len(samples[m]) for m in methods}
+    if len(set(lengths.values())) != 1:
+        raise ValueError(f"rank_stability: methods have different numbers of levels: {lengths}")
+    n_levels = lengths[methods[0]]
+    if n_levels < 2:
+        raise ValueError(f"rank_stability: need at least 2 severity levels, got {n_levels}")
+    sev = (tuple(float(k) for k in range(n_levels)) if severities is None
+           else tuple(float(s) for s in severities))
+    if len(sev) != n_levels:
+        raise ValueError(
+            f"rank_stability: {len(sev)} severities given for {n_levels} levels per method")
+    table = []
+    for k in range(n_levels):
+        r = stat_ranks({m: samples[m][k] for m in methods}, alpha)
+        table.append(tuple(r[m] for m in methods))
+    return _stability(methods, sev, table)
+
+
+def npd_ci(clean: Mapping[int, float], impaired: Mapping[int, float]) -> tuple[float, float]:
+    """NPD (%) of the mean scores and its 95 % CI half-width, paired over shared seeds.
+
+    NPD = mean(d) / mean(P0) x 100 with d = P0 - P per seed, a ratio of means; its standard
+    error is the ratio estimator's (delta method): sd(d_i - R P0_i) / (sqrt(n) mean(P0)), times
+    the Student t quantile.  (NaN, NaN) when the clean mean is 0 (NPD undefined); the half-width
+    is 0 with fewer than 2 shared seeds (no spread to estimate) or when every seed agrees.
+    """
+    common = sorted(set(clean) & set(impaired))
+    p0 = np.array([float(clean[s]) for s in common])
+    p = np.array([float(impaired[s]) for s in common])
+    if not common:
+        raise ValueError("npd_ci: no shared seeds")
+    m0 = float(p0.mean())
+    if m0 == 0.0:
+        return math.nan, math.nan
+    d = p0 - p
+    r = float(d.mean()) / m0
+    if len(common) < 2:
+        return 100.0 * r, 0.0
+    se = float(np.std(d - r * p0, ddof=1)) / (math.sqrt(len(common)) * abs(m0))
+    return 100.0 * r, 100.0 * t_quantile(0.975, len(common) - 1) * se

@@ -141,10 +141,10 @@ def standard_sections(report: Report, data: ReportData, *, failures=None,
         report.lacks.append("clean table: no clean condition in the results")
     if data.has_sweep:
         sec = report.add(Section(
-            "Robustness curves", "Mean performance against severity, ±1 std band over "
-            "episodes; severity in each dimension's own unit (fractions in %). Methods that "
-            "behave identically under a dimension draw coinciding lines (distinct dashes and "
-            "markers keep each visible)."))
+            "Robustness curves", "Mean performance against severity with 95 % CI error bars "
+            "(Student t over episodes); severity in each dimension's own unit (fractions in "
+            "%). Methods that behave identically under a dimension are drawn once, with a "
+            "combined legend entry."))
         for t in data.tasks:
             sec.items.append(figs[f"robustness_{t}"])
         curves = T.curves_table(data)
@@ -174,6 +174,7 @@ def standard_sections(report: Report, data: ReportData, *, failures=None,
 
         ffig = figs.get("failure_modes") or FM.frequency_figure(
             failures, data.tasks, data.methods, data.dims, report.figures_dir)
+        with_n(ffig, failures)
         items: list = [ffig,
                        *FM.summary_tables(failures, data.tasks, data.methods),
                        FM.full_table(failures)]
@@ -188,6 +189,14 @@ def standard_sections(report: Report, data: ReportData, *, failures=None,
     rt = T.runtime_table(runtimes)
     if rt:
         report.add(Section("Runtime", items=[rt]))
+
+
+def with_n(fig: Figure, failures) -> None:
+    """Append the episodes per cell to the failure-mode figure's caption (once)."""
+    ns = sorted({r.n for r in failures.rows})
+    if ns and " episodes per cell" not in fig.caption:
+        n = f"{ns[0]}" if len(ns) == 1 else f"{ns[0]}-{ns[-1]}"
+        fig.caption += f" n = {n} episodes per cell."
 
 
 def describe(results: BenchResults, source: str) -> str:

@@ -16,12 +16,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from agentcomm.bench.sweep import BenchResults, SummaryRecord
-from agentcomm.metrics import RankStability, aurc, rank_stability
+from agentcomm.metrics import RankStability, aurc, npd_ci, stat_rank_stability, stat_ranks
 from agentcomm.settings import DIMENSIONS, LEVELS
 
 TASK_LABELS = {"cp": "CP", "nav": "NAV", "search": "SEARCH"}
 METHOD_LABELS = {"no-comm": "No-Comm", "full": "Full-Comm", "compressed": "Compressed-Comm",
                  "event": "Event-Triggered", "resilient": "ResilientComm"}
+#: Short names for figure legends, where coinciding methods share one entry ("Full = Event").
+SHORT_LABELS = {"no-comm": "No-Comm", "full": "Full", "compressed": "Compressed",
+                "event": "Event", "resilient": "Resilient"}
 PERF_LABELS = {"cp": "F1 (%)", "nav": "waypoints reached (%)", "search": "targets found (%)"}
 UNIT_LABELS = {"latency": ("latency", "ms", 1.0), "loss": ("packet loss", "%", 100.0),
                "bandwidth": ("bandwidth reduction", "%", 100.0),
@@ -36,6 +39,10 @@ def task_label(task: str) -> str:
 
 def method_label(method: str) -> str:
     return METHOD_LABELS.get(method, method)
+
+
+def short_label(method: str) -> str:
+    return SHORT_LABELS.get(method, method)
 
 
 def dim_label(dim: str, unit: bool = True) -> str:
@@ -80,6 +87,10 @@ class ReportData:
         self._by: dict[tuple, SummaryRecord] = {}
         for r in self.summary:
             self._by[(r.task, r.method, r.impairment, r.level)] = r
+        # Per-episode scores by seed: the paired tests behind ranks and NPD CIs need them.
+        self._samples: dict[tuple, dict[int, float]] = defaultdict(dict)
+        for e in results.episodes:
+            self._samples[(e.task, e.method, e.impairment, e.level)][e.seed] = e.performance
         self._sent: dict[tuple, list[float]] = defaultdict(list)
         self._pr: dict[tuple, list[tuple]] = defaultdict(list)
         # Clean episodes repeat once per swept dimension: read them from one place.
@@ -101,6 +112,47 @@ class ReportData:
                 if r is not None:
                     break
         return r
+
+    def samples(self, task: str, method: str, impairment: str, level: int | None
+                ) -> dict[int, float]:
+        """Seed -> performance of one condition (empty when absent)."""
+        return dict(self._samples.get((task, method, impairment, level), {}))
+
+    def clean_samples(self, task: str, method: str) -> dict[int, float]:
+        got = self._samples.get((task, method, "clean", 0))
+        if not got:
+            got = next((self._samples[(task, method, d, 0)] for d in self.dims
+                        if self._samples.get((task, method, d, 0))), {})
+        return dict(got)
+
+    def level_samples(self, task: str, method: str, dim: str, index: int) -> dict[int, float]:
+        """Seed -> performance at level ``index`` of a swept dimension (-1 = its maximum)."""
+        levels = [k for k in range(LEVELS) if (task, method, dim, k) in self._by]
+        if len(levels) < 2:
+            return {}
+        level = levels[index]
+        got = self.samples(task, method, dim, level)
+        return got if got or level else self.clean_samples(task, method)
+
+    def ranks_at(self, task: str, dim: str | None, index: int = -1) -> dict[str, float] | None:
+        """Statistical ranks of every method on the clean channel (``dim`` None) or at level
+        ``index`` of ``dim``; None when a method lacks that condition."""
+        cols = {m: (self.clean_samples(task, m) if dim is None
+                    else self.level_samples(task, m, dim, index)) for m in self.methods}
+        if len(cols) < 2 or not all(cols.values()):
+            return None
+        return stat_ranks(cols)
+
+    def npd_ci_at_max(self, task: str, method: str, dim: str) -> tuple[float, float] | None:
+        """(NPD, 95 % CI half-width) at the maximum severity, paired over seeds."""
+        c = self.curve(task, method, dim)
+        if c is None or not c.complete:
+            return None
+        p0 = self.clean_samples(task, method)
+        p = self.level_samples(task, method, dim, -1)
+        if not p0 or not p or not set(p0) & set(p):
+            return None
+        return npd_ci(p0, p)
 
     def clean_sent_fraction(self, task: str, method: str) -> float | None:
         v = self._sent.get((task, method))
@@ -153,13 +205,17 @@ class ReportData:
         return aurc(c.severity, c.mean)
 
     def rank_stability(self, task: str, dim: str) -> RankStability | None:
+        """Statistical rank stability (:func:`agentcomm.metrics.stat_rank_stability`)."""
         curves = {m: self.curve(task, m, dim) for m in self.methods}
         curves = {m: c for m, c in curves.items() if c is not None and c.complete}
         if len(curves) < 2:
             return None
-        rs = rank_stability({m: c.mean for m, c in curves.items()},
-                            next(iter(curves.values())).severity)
-        return rs
+        sev = next(iter(curves.values())).severity
+        samples = {m: [self.level_samples(task, m, dim, k) for k in range(len(sev))]
+                   for m in curves}
+        if any(not x for v in samples.values() for x in v):
+            return None
+        return stat_rank_stability(samples, sev)
 
     @property
     def has_sweep(self) -> bool:

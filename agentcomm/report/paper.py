@@ -35,10 +35,10 @@ from agentcomm.bench.conditions import ALL_DIMENSIONS, ALL_METHODS, ALL_TASKS, B
 from agentcomm.bench.results import EPISODE_FIELDS, write_results
 from agentcomm.bench.sweep import BenchResults, SummaryRecord, run_bench
 from agentcomm.report import standard as std
-from agentcomm.report.build import Report, Section, merge, standard_sections
+from agentcomm.report.build import Report, Section, merge, standard_sections, with_n
 from agentcomm.report.data import ReportData, method_label
-from agentcomm.report.figures import line_panels, value_heatmaps
-from agentcomm.report.tables import Table, pm
+from agentcomm.report.figures import BAND, STYLES, line_panels, value_heatmaps
+from agentcomm.report.tables import Table, decimals, pm
 from agentcomm.settings import ChannelSettings
 
 GE_LOSSES = (0.0, 0.4, 0.8)
@@ -216,7 +216,7 @@ def lambda_ablation(plan: PaperPlan, progress: Progress | None
             lam = params.get("resilient", {}).get("lambda")
             exp.rows += _episode_rows(res, scene=scene, lam=lam)
             c = ReportData(res).curve("cp", method, "stale")
-            curves[label] = (c.severity, c.mean, c.std)
+            curves[label] = (c.severity, c.mean, c.ci95)
             shown = [c.mean[list(c.severity).index(s)] for s in STALE_SHOWN]
             rows.append([label, *shown, float(np.trapezoid(c.mean, c.severity / c.severity[-1]))
                          / c.mean[0] * 100 if c.mean[0] else None])
@@ -230,10 +230,14 @@ def lambda_ablation(plan: PaperPlan, progress: Progress | None
     return exp, tables, panels
 
 
-def joint_grid(plan: PaperPlan, progress: Progress | None) -> tuple[Experiment, dict, list]:
+def joint_grid(plan: PaperPlan, progress: Progress | None
+               ) -> tuple[Experiment, dict, list, float]:
+    """The NAV loss x bandwidth grid: (experiment, mean grid per method, bandwidth levels,
+    median 95 % CI half-width of the cells)."""
     exp = Experiment("joint_grid")
     grids: dict[str, np.ndarray] = {m: np.full((len(JOINT_LOSSES), 11), np.nan)
                                     for m in ALL_METHODS}
+    halves: list[float] = []
     bw = None
     for i, loss in enumerate(JOINT_LOSSES):
         res = _run(plan.base(tasks=("nav",), methods=ALL_METHODS, sweep=("bandwidth",),
@@ -245,8 +249,9 @@ def joint_grid(plan: PaperPlan, progress: Progress | None) -> tuple[Experiment, 
         for m in ALL_METHODS:
             c = data.curve("nav", m, "bandwidth")
             grids[m][i] = c.mean
+            halves += [float(h) for h in c.ci95]
             bw = c.severity
-    return exp, grids, list(bw)
+    return exp, grids, list(bw), float(np.median(halves))
 
 
 # ------------------------------------------------------------------------------ the command
@@ -335,7 +340,7 @@ def run_paper(plan: PaperPlan, out: Path, progress: Progress | None = None) -> P
     ge_exp, ge_table = gilbert_elliott(plan, progress)
     bud_exp, bud_table = budgets(plan, progress)
     lam_exp, lam_tables, lam_panels = lambda_ablation(plan, progress)
-    joint_exp, grids, bw = joint_grid(plan, progress)
+    joint_exp, grids, bw, joint_half = joint_grid(plan, progress)
     for exp in (ge_exp, bud_exp, lam_exp, joint_exp):
         _write_rows(out / exp.name / "results.csv", exp.rows)
         runtimes.append((exp.name.replace("_", " "), exp.episodes, 0, exp.seconds))
@@ -358,6 +363,7 @@ def run_paper(plan: PaperPlan, out: Path, progress: Progress | None = None) -> P
     data = ReportData(main)
     standard_sections(rep, data, figures=figs)
     if fa is not None:
+        with_n(figs["failure_modes"], fa)
         rep.add(Section(
             "Failure modes",
             f"The main sweep's clean, middle and maximum levels (levels {plan.failure_levels}) "
@@ -385,11 +391,14 @@ def run_paper(plan: PaperPlan, out: Path, progress: Progress | None = None) -> P
     lam_fig = line_panels(
         {k: {lab: v for lab, v in curves.items()} for k, curves in lam_panels.items()},
         "stale memory (steps)", "F1 (%)", rep.figures_dir, "lambda_ablation",
-        "Lambda ablation on CP: F1 against stale memory for ResilientComm at each lambda and "
-        "Full-Comm (grey): the static scene SPEC.md §7 names, a dynamic scene "
+        "Lambda ablation on CP: mean F1 against stale memory for ResilientComm at each lambda "
+        "and Full-Comm as reference, in the static scene SPEC.md §7 names, a dynamic scene "
         "(objects move, so stale content is wrong) and the dynamic scene with 50 % loss (so "
-        "buffered senders have different ages); band: ±1 std of λ = 0.",
-        colours={"Full-Comm (reference)": "#7f7f7f"})
+        f"buffered senders have different ages); {BAND}, n = {plan.episodes} episodes per "
+        "point (the same seeds for every line). Lines that coincide exactly are drawn once "
+        "with a combined legend entry; a y-axis that does not start at 0 is zoomed (break "
+        "mark), and spans at least 10 points so that noise stays small.",
+        styles={"Full-Comm (reference)": {**STYLES["full"], "linestyle": ":"}})
     rep.add(Section("Lambda ablation", items=[lam_fig, *lam_tables]))
     joint = value_heatmaps(
         {method_label(m): g for m, g in grids.items()}, [f"{100 * b:g}" for b in bw],
@@ -397,7 +406,11 @@ def run_paper(plan: PaperPlan, out: Path, progress: Progress | None = None) -> P
         "NAV under joint loss x bandwidth collapse: waypoints reached (%)",
         "waypoints reached (%)", rep.figures_dir, "joint_grid",
         "Joint grid on NAV: mean waypoints reached (%) per method, packet loss (rows) x "
-        "bandwidth collapse (columns).")
+        f"bandwidth collapse (columns), n = {plan.episodes} episodes per cell; cells printed "
+        f"to {decimals(joint_half)} decimals, the precision the median 95 % CI half-width "
+        f"({joint_half:.1f} points) supports. A method with the same value in every cell "
+        "(No-Comm does not communicate) is named in the title instead of drawn.",
+        digits=decimals(joint_half), drop_constant=True)
     joint_rows = []
     for m, g in grids.items():
         for i, lo in enumerate(JOINT_LOSSES):

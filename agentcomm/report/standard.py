@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass
 
 from agentcomm.report.data import ReportData, dim_label, dim_scale, method_label, task_label
-from agentcomm.report.tables import Table, pm
+from agentcomm.report.tables import RANK_RULE, Table, pm
 from agentcomm.settings import DIMENSIONS
 
 #: R2's common conditions: (dimension, severity in the stored unit).
@@ -188,8 +188,8 @@ def tables(data: ReportData) -> list[tuple[str, Table]]:
         "r4_rank", "R4: rank stability, clean vs maximum severity",
         ["task", "dimension", "methods", "Kendall τ", "rank changes"], rows,
         formats={"methods": "d", "Kendall τ": ".2f"},
-        note="Kendall tau-b between the clean and maximum-severity method rankings (ties share "
-             "a rank; empty = undefined because every method ties on one side).")))
+        note="Kendall tau-b between the clean and maximum-severity method rankings (empty = "
+             "undefined because every method ties on one side). " + RANK_RULE)))
 
     rows = []
     for t in data.tasks:

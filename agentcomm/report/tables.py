@@ -106,8 +106,25 @@ def _tex(s: str) -> str:
     return "".join(_TEX.get(ch, ch) for ch in str(s))
 
 
+def decimals(half: float, most: int = 2) -> int:
+    """Decimal places a 95 % CI half-width supports: its first significant digit's place
+    (0.28 -> 1, 2.3 -> 0, 0.035 -> 2), capped at ``most``; 1 when the width is unknown (0 or
+    NaN, e.g. a single episode)."""
+    if not half or not math.isfinite(half) or half <= 0:
+        return 1
+    return int(min(most, max(0, -math.floor(math.log10(half)))))
+
+
+def num(v: float, half: float) -> str:
+    """``v`` with the precision its CI half-width supports, without a "-0"."""
+    text = f"{v:.{decimals(half)}f}"
+    return text[1:] if text.startswith("-") and not text.strip("-0.") else text
+
+
 def pm(mean: float, half: float) -> str:
-    return f"{mean:.1f} ± {half:.1f}"
+    """``mean ± half`` with the precision the half-width supports."""
+    d = decimals(half)
+    return f"{num(mean, half)} ± {half:.{d}f}"
 
 
 # -------------------------------------------------------------------------------- builders
@@ -249,10 +266,16 @@ def rank_table(data: ReportData) -> Table | None:
     return Table("rank_stability", "Rank stability of methods (clean vs maximum severity)",
                  ["task", "dimension", "Kendall τ", "rank changes", "ranking at clean",
                   "ranking at max"], rows,
-                 note="Ranks by mean performance, ties share a rank (shown as '='). Kendall "
-                      "tau-b between the clean and maximum-severity ranks; empty when one side "
-                      "is all ties. Rank changes: (method, adjacent severity pair) with a "
-                      "different rank.", formats={"Kendall τ": ".2f"})
+                 note=RANK_RULE + " Kendall tau-b between the clean and maximum-severity "
+                      "ranks; empty when one side is all ties. Rank changes: (method, adjacent "
+                      "severity pair) with a different rank.", formats={"Kendall τ": ".2f"})
+
+
+#: How every rank of a report is computed (tables, figures and R4 say the same).
+RANK_RULE = ("Statistical ranks: a method's rank is 1 + the number of methods significantly "
+             "better, by two-sided paired t-tests over the shared seeds, Holm-corrected over "
+             "the method pairs of each ranking (family-wise α = 0.05); methods no test "
+             "separates share a rank ('=' in a ranking).")
 
 
 def _order(methods: Sequence[str], ranks: Sequence[float]) -> str:
@@ -268,21 +291,21 @@ def overall_tau_table(data: ReportData) -> Table | None:
         return None
     rows = []
     for task in data.tasks:
-        clean = {m: data.clean(task, m) for m in data.methods}
-        if any(v is None for v in clean.values()):
+        clean = data.ranks_at(task, None)
+        if clean is None:
             continue
-        c = [clean[m].mean for m in data.methods]
+        c = [clean[m] for m in data.methods]
         vals = []
         for d in data.dims:
-            mx = [data.mean_at(task, m, d, -1) for m in data.methods]
-            vals.append(None if any(v is None for v in mx) else kendall_tau(c, mx))
+            mx = data.ranks_at(task, d, -1)
+            vals.append(None if mx is None else kendall_tau(c, [mx[m] for m in data.methods]))
         rows.append([task_label(task), *vals])
     if not rows:
         return None
     return Table("tau", "Kendall τ between clean and maximum-severity method rankings",
                  ["task", *data.dims], rows, formats={d: ".2f" for d in data.dims},
                  note="1 = ranking unchanged, -1 = reversed; empty = undefined (all methods "
-                      "tied on one side).")
+                      "tied on one side). " + RANK_RULE)
 
 
 def conditions_table(data: ReportData) -> Table | None:
