@@ -155,6 +155,30 @@ def coinciding(series: Sequence[Series]) -> list[list[Series]]:
     return groups
 
 
+def combined_label(labels: Sequence[str]) -> str:
+    """One legend entry for coinciding curves: "Full = Compressed = Event"; labels that are
+    themselves "name = value" merge into a set, "λ ∈ {1, 2}", before joining."""
+    parts: list[str] = []
+    sets: dict[str, list[str]] = {}
+    for lab in labels:
+        name, eq, value = lab.partition(" = ")
+        if eq:
+            if name not in sets:
+                sets[name] = []
+                parts.append(name)
+            sets[name].append(value)
+        else:
+            parts.append(lab)
+    out = []
+    for p in parts:
+        if p in sets:
+            vals = sets[p]
+            out.append(f"{p} = {vals[0]}" if len(vals) == 1 else f"{p} ∈ {{{', '.join(vals)}}}")
+        else:
+            out.append(p)
+    return " = ".join(out)
+
+
 def draw_series(ax, series: Sequence[Series], dodge: float = 0.008) -> list[list[Series]]:
     """Each group of coinciding series once, with its 95 % CI error bars and a combined label;
     groups shifted apart by ``dodge`` of the x-range so that error bars do not overlap."""
@@ -164,7 +188,7 @@ def draw_series(ax, series: Sequence[Series], dodge: float = 0.008) -> list[list
     for gi, g in enumerate(groups):
         s = g[0]
         off = (gi - (len(groups) - 1) / 2) * dodge * width
-        ax.errorbar(s.x + off, s.mean, yerr=s.half, label=" = ".join(x.label for x in g),
+        ax.errorbar(s.x + off, s.mean, yerr=s.half, label=combined_label([x.label for x in g]),
                     capsize=2.5, elinewidth=1.0, capthick=1.0, linewidth=1.5, **s.style)
     return groups
 
@@ -522,15 +546,25 @@ def draw_value_heatmaps(panels: dict[str, np.ndarray], x_labels: Sequence[str],
                         y_labels: Sequence[str], x_title: str, y_title: str, title: str,
                         value_label: str, name: str, caption: str, vmin: float = 0.0,
                         vmax: float = 100.0, cmap: str = "viridis", origin: str = "lower",
-                        ncol: int = 3, digits: int = 0, drop_constant: bool = False
-                        ) -> tuple[Figure, object]:
+                        ncol: int = 3, digits: int = 0, drop_constant: bool = False,
+                        merge_identical: bool = False) -> tuple[Figure, object]:
     """One annotated heatmap per panel (e.g. per method), one shared colour scale.
 
     ``drop_constant``: panels with one value in every cell are not drawn; the title says
-    which and their value.  Cells are printed with ``digits`` decimals."""
+    which and their value.  ``merge_identical``: identical panels are drawn once, titled
+    "A = B".  Cells are printed with ``digits`` decimals."""
     info = Figure(name, caption)
     const = constant_panels(panels) if drop_constant else {}
-    shown = {k: v for k, v in panels.items() if k not in const}
+    shown: dict[str, np.ndarray] = {}
+    for k, v in panels.items():
+        if k in const:
+            continue
+        same = next((s for s, g in shown.items() if merge_identical and g.shape == v.shape
+                     and np.allclose(g, v, rtol=0, atol=1e-9, equal_nan=True)), None)
+        if same is None:
+            shown[k] = v
+        else:   # identical panels drawn once, titled with every name
+            shown[f"{same} = {k}"] = shown.pop(same)
     if const:
         title += "\n" + "; ".join(f"{k}: {v:.{digits}f} in every cell (not drawn)"
                                   for k, v in const.items())

@@ -409,8 +409,9 @@ def run_paper(plan: PaperPlan, out: Path, progress: Progress | None = None) -> P
         f"bandwidth collapse (columns), n = {plan.episodes} episodes per cell; cells printed "
         f"to {decimals(joint_half)} decimals, the precision the median 95 % CI half-width "
         f"({joint_half:.1f} points) supports. A method with the same value in every cell "
-        "(No-Comm does not communicate) is named in the title instead of drawn.",
-        digits=decimals(joint_half), drop_constant=True)
+        "(No-Comm does not communicate) is named in the title instead of drawn; methods with "
+        "identical grids share one panel (\"Full-Comm = Event-Triggered\").",
+        digits=decimals(joint_half), drop_constant=True, merge_identical=True)
     joint_rows = []
     for m, g in grids.items():
         for i, lo in enumerate(JOINT_LOSSES):
