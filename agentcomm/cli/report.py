@@ -33,6 +33,9 @@ def report(
                                          "modes")] = True,
     out: Annotated[Path | None, typer.Option(
         "--out", help="report directory (default DIR/report)")] = None,
+    html: Annotated[bool, typer.Option(
+        "--html", help="also write report.html: one self-contained page (figures embedded, "
+                       "tables sortable) that opens in any browser")] = False,
 ) -> None:
     """Tables (Markdown, CSV, LaTeX), figures (PNG, SVG) and report.md from bench results."""
     from agentcomm.bench.results import load_results
@@ -54,6 +57,9 @@ def report(
                  f"--out {directory}`")
     results = merge(loaded)
     target = out or directory / "report"
+    if standard and html:
+        fail("--html writes the full report; drop --standard (the R1-R5 block is Markdown to "
+             "paste) or drop --html")
     if standard:
         data = ReportData(results)
         if run_missing:
@@ -101,6 +107,8 @@ def report(
     standard_sections(rep, data, failures=fa, runtimes=runtime_rows(directory, results),
                       figures=figs)
     path = rep.write(describe(results, str(directory)))
+    if html:
+        err.print(f"wrote {rep.write_html(describe(results, str(directory)))}")
     err.print(f"wrote {path} ({time.perf_counter() - started:.1f} s)")
     for x in rep.lacks:
         err.print(f"[yellow]note:[/] {x}")
@@ -146,13 +154,15 @@ def paper(
     seed: Annotated[int, typer.Option("--seed", help="episode e uses seed SEED + e")] = 42,
     failures: Annotated[bool, typer.Option(
         "--failures/--no-failures", help="tabulate failure modes of the main sweep")] = True,
+    html: Annotated[bool, typer.Option(
+        "--html", help="also write OUT/report/report.html: one self-contained page")] = False,
 ) -> None:
     """Run every published experiment (SPEC.md §7) and write one report: OUT/report/report.md."""
     from agentcomm.report.paper import PaperPlan, run_paper
     from agentcomm.settings import SettingsError
 
     try:
-        plan = PaperPlan(episodes=episodes, seed=seed, failures=failures)
+        plan = PaperPlan(episodes=episodes, seed=seed, failures=failures, html=html)
     except (SettingsError, ValueError) as exc:
         fail(str(exc))
     started = time.perf_counter()

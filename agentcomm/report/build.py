@@ -69,6 +69,21 @@ class Report:
         path.write_text("\n".join(lines).rstrip() + "\n")
         return path
 
+    def write_html(self, preamble: str = "") -> Path:
+        """``out/report.html``: the same sections as one self-contained page (figures inline,
+        tables sortable); see :mod:`agentcomm.report.html`.  Writes the table files too, so
+        that its links resolve."""
+        from agentcomm.report import html
+
+        self.out.mkdir(parents=True, exist_ok=True)
+        for s in self.sections:
+            for item in s.items:
+                if isinstance(item, Table):
+                    item.write(self.tables_dir)
+        path = self.out / "report.html"
+        path.write_text(html.page(self, preamble), encoding="utf-8")
+        return path
+
     def _item(self, item: Table | Figure | str) -> str:
         if isinstance(item, str):
             return item.rstrip() + "\n"

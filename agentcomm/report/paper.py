@@ -66,6 +66,7 @@ class PaperPlan:
     failures: bool = True
     failure_levels: tuple[int, ...] = FAILURE_LEVELS
     parallel: bool = True     # main-sweep figures and failure modes in a second process
+    html: bool = False        # also write report.html (one self-contained page)
 
     def __post_init__(self) -> None:
         BenchSettings(episodes=self.episodes, seed=self.seed)  # validates both
@@ -438,6 +439,8 @@ def run_paper(plan: PaperPlan, out: Path, progress: Progress | None = None) -> P
            f"Main sweep results: [`{out / 'main'}`](../main/results.csv); every experiment's "
            "episodes sit in a directory beside this report.")
     path = rep.write(pre)
+    if plan.html:
+        rep.write_html(pre)
     (out / "paper.json").write_text(json.dumps({
         "episodes": plan.episodes, "seed": plan.seed, "main_sweep_seconds": main.seconds,
         "main_sweep_episodes": len(main.episodes), "experiments_seconds": t_experiments,
