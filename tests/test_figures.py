@@ -159,7 +159,17 @@ def test_radar_has_zero_at_the_centre_and_says_when_a_panel_is_empty(data):
     _, fig = F.draw_radar(data)
     try:
         polar = [ax for ax in fig.axes if ax.name == "polar" and ax.get_visible()]
-        assert len(polar) == len(METHODS)
+        titles = [ax.get_title() for ax in polar]
+        names = {"No-Comm": "no-comm", "Full-Comm": "full", "Compressed-Comm": "compressed",
+                 "ResilientComm": "resilient", **{short_label(m): m for m in METHODS}}
+        members = [names[x] for t in titles for x in t.split(" = ")]
+        assert sorted(members) == sorted(METHODS)   # every method once, merged if identical
+        for t in titles:
+            group = [names[x] for x in t.split(" = ")]
+            for m in group[1:]:
+                for task in data.tasks:
+                    for d in data.dims:
+                        assert data.npd_at_max(task, m, d) == data.npd_at_max(task, group[0], d)
         for ax in polar:
             assert ax.get_ylim() == (0.0, 100.0)
             assert min(t.get_fontsize() for t in ax.get_xticklabels()) >= 10

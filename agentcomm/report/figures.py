@@ -183,11 +183,14 @@ def draw_series(ax, series: Sequence[Series], dodge: float = 0.008) -> list[list
     """Each group of coinciding series once, with its 95 % CI error bars and a combined label;
     groups shifted apart by ``dodge`` of the x-range so that error bars do not overlap."""
     groups = coinciding(series)
-    xs = np.concatenate([s.x for s in series]) if series else np.zeros(1)
+    xs = np.unique(np.concatenate([s.x for s in series])) if series else np.zeros(1)
     width = float(xs.max() - xs.min()) or 1.0
+    gap = float(np.diff(xs).min()) if xs.size > 1 else width
+    # at most 15 % of a level step in all, so that every point stays at its tick
+    step = min(dodge * width, 0.15 * gap / max(1, len(groups) - 1))
     for gi, g in enumerate(groups):
         s = g[0]
-        off = (gi - (len(groups) - 1) / 2) * dodge * width
+        off = (gi - (len(groups) - 1) / 2) * step
         ax.errorbar(s.x + off, s.mean, yerr=s.half, label=combined_label([x.label for x in g]),
                     capsize=2.5, elinewidth=1.0, capthick=1.0, linewidth=1.5, **s.style)
     return groups
@@ -286,7 +289,9 @@ def draw_robustness(data: ReportData, task: str) -> tuple[Figure, object]:
         f"{task_label(task)}: mean {PERF_LABELS.get(task, 'performance (%)')} against "
         f"severity in each dimension's unit, one curve per method; {BAND}, {_n_text(ns)} "
         "episodes per point (the same seeds for every method). Methods whose curves coincide "
-        "exactly are drawn once and share a legend entry (\"Full = Compressed = Event\"). A "
+        "exactly are drawn once and share a legend entry (\"Full = Compressed = Event\"); "
+        "separate curves are shifted apart by at most 15 % of a level step so that their "
+        "error bars stay visible. A "
         "panel whose y-axis does not start at 0 is zoomed (break mark at the bottom of its "
         "axis); \"no change beyond the 95 % CIs\" marks a panel where no point's CI misses "
         "its method's clean CI."))
@@ -458,7 +463,8 @@ def draw_radar(data: ReportData) -> tuple[Figure, object]:
            if lowest < 0 else "")
     info = Figure("radar", (
         "Sensitivity radar: NPD (%) at maximum severity per dimension, one panel per method, "
-        "one polygon per task; the centre is NPD 0 (unaffected), the outer ring 100 (all "
+        "one polygon per task (methods with the same NPDs everywhere share a panel); the "
+        "centre is NPD 0 (unaffected), the outer ring 100 (all "
         f"performance lost). Means of {_n_text(ns)} episodes per condition (CIs: table "
         f"npd_max and the NPD heatmap).{neg}"))
     if len(data.dims) < 3:
@@ -466,14 +472,26 @@ def draw_radar(data: ReportData) -> tuple[Figure, object]:
                             f"{len(data.dims)} ({', '.join(data.dims) or 'none'}; "
                             "`agentcomm bench ... --sweep all`)")
         return info, None
-    n = len(data.methods)
+    # Methods with identical NPDs everywhere share one panel, titled "Full = Compressed".
+    grid = {m: np.array([[np.nan if (v := vals[(t, m, d)]) is None else v for d in data.dims]
+                         for t in data.tasks], float) for m in data.methods}
+    panels: list[list[str]] = []
+    for m in data.methods:
+        same = next((p for p in panels if np.allclose(grid[p[0]], grid[m], rtol=0, atol=1e-9,
+                                                      equal_nan=True)), None)
+        if same is None:
+            panels.append([m])
+        else:
+            same.append(m)
+    n = len(panels)
     ncol = min(3, n)
     nrow = math.ceil(n / ncol)
     fig, axes = plt.subplots(nrow, ncol, figsize=(4.3 * ncol, 4.3 * nrow),
                              subplot_kw={"projection": "polar"}, squeeze=False)
     angles = np.linspace(0, 2 * np.pi, len(data.dims), endpoint=False)
     closed = np.append(angles, angles[0])
-    for ax, m in zip(axes.ravel(), data.methods, strict=False):
+    for ax, group in zip(axes.ravel(), panels, strict=False):
+        m = group[0]
         drawn = 0
         for j, t in enumerate(data.tasks):
             v = np.array([vals[(t, m, d)] for d in data.dims], dtype=float)
@@ -492,7 +510,8 @@ def draw_radar(data: ReportData) -> tuple[Figure, object]:
         ax.set_yticklabels([str(t) for t in RADAR_TICKS], fontsize=8.5, color="#444444")
         ax.set_xticks(angles, data.dims, fontsize=10.5)
         ax.tick_params(axis="x", pad=6)
-        ax.set_title(method_label(m), fontsize=12, pad=16)
+        ax.set_title(method_label(m) if len(group) == 1 else
+                     " = ".join(short_label(x) for x in group), fontsize=12, pad=16)
         if not drawn:
             ax.text(0.5, 0.5, "NPD 0 in every dimension\nand task (unaffected)",
                     transform=ax.transAxes, ha="center", va="center", fontsize=10,
@@ -510,7 +529,7 @@ def draw_radar(data: ReportData) -> tuple[Figure, object]:
             box.x0 + box.width / 2, box.y0 + box.height / 2), frameon=False, fontsize=12,
             title="task", title_fontsize=12)
     else:
-        fig.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 1.0),
+        fig.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 1.04),
                    ncol=len(labels), frameon=False, fontsize=12)
     return info, fig
 
