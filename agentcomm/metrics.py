@@ -372,24 +372,30 @@ def paired_p_value(a: Mapping[int, float], b: Mapping[int, float]) -> float:
     falls back to Welch's unpaired t-test; with fewer than 2 episodes a side it returns 1 (no
     spread can be estimated, so nothing can be separated).
     """
+    return _paired_test(a, b)[0]
+
+
+def _paired_test(a: Mapping[int, float], b: Mapping[int, float]) -> tuple[float, bool]:
+    """(p-value, whether a test was needed): False when the answer is certain (every seed
+    shows the same difference) or impossible (no spread), so it is no hypothesis test."""
     common = sorted(set(a) & set(b))
     if len(common) >= 2:
         d = np.array([float(a[s]) - float(b[s]) for s in common])
         mean, sd, n = float(d.mean()), float(d.std(ddof=1)), d.size
         if sd == 0.0:
-            return 1.0 if mean == 0.0 else 0.0
+            return (1.0 if mean == 0.0 else 0.0), False
         t = abs(mean) / (sd / math.sqrt(n))
-        return min(1.0, 2.0 * _t_upper_tail(t, float(n - 1)))
+        return min(1.0, 2.0 * _t_upper_tail(t, float(n - 1))), True
     x = np.array(list(a.values()), float)
     y = np.array(list(b.values()), float)
     if x.size < 2 or y.size < 2:
-        return 1.0
+        return 1.0, False
     vx, vy = float(x.var(ddof=1)) / x.size, float(y.var(ddof=1)) / y.size
     diff = float(x.mean() - y.mean())
     if vx + vy == 0.0:
-        return 1.0 if diff == 0.0 else 0.0
+        return (1.0 if diff == 0.0 else 0.0), False
     df = (vx + vy) ** 2 / (vx**2 / (x.size - 1) + vy**2 / (y.size - 1))
-    return min(1.0, 2.0 * _t_upper_tail(abs(diff) / math.sqrt(vx + vy), df))
+    return min(1.0, 2.0 * _t_upper_tail(abs(diff) / math.sqrt(vx + vy), df)), True
 
 
 def stat_ranks(samples: Mapping[str, Mapping[int, float]],
@@ -397,10 +403,13 @@ def stat_ranks(samples: Mapping[str, Mapping[int, float]],
     """Statistical ranks, 1 = best: 1 + the number of methods significantly better.
 
     ``samples[method]`` maps seed -> score.  Every pair of methods is compared with
-    :func:`paired_p_value`; the p-values of all pairs of this ranking are Holm-corrected
+    :func:`paired_p_value`; the p-values of the pairs of this ranking are Holm-corrected
     (family-wise error ``alpha``), and a method is "better" than another only if its mean is
-    higher and the corrected test rejects.  Methods that cannot be separated therefore share a
-    rank, and a difference within the noise never changes a rank.  Keeps the input key order.
+    higher and the corrected test rejects.  Pairs decided without a test (the same difference
+    on every seed, e.g. two methods that behave identically) are settled directly and do not
+    count in the Holm family: they carry no chance of a false rejection.  Methods that cannot
+    be separated therefore share a rank, and a difference within the noise never changes a
+    rank.  Keeps the input key order.
     """
     if not 0.0 < alpha < 1.0:
         raise ValueError(f"stat_ranks: alpha must be in (0, 1), got {alpha!r}")
@@ -411,9 +420,15 @@ def stat_ranks(samples: Mapping[str, Mapping[int, float]],
     means = {m: float(np.mean(list(samples[m].values()))) for m in methods}
     if any(math.isnan(v) for v in means.values()):
         raise ValueError("stat_ranks: NaN score")
-    pairs = [(i, j) for i in range(len(methods)) for j in range(i + 1, len(methods))]
-    pvals = [paired_p_value(samples[methods[i]], samples[methods[j]]) for i, j in pairs]
-    separated = set()
+    pairs, pvals, separated = [], [], set()
+    for i in range(len(methods)):
+        for j in range(i + 1, len(methods)):
+            p, tested = _paired_test(samples[methods[i]], samples[methods[j]])
+            if tested:
+                pairs.append((i, j))
+                pvals.append(p)
+            elif p == 0.0:
+                separated.add((i, j))
     for k, idx in enumerate(sorted(range(len(pairs)), key=lambda q: pvals[q])):
         if pvals[idx] > alpha / (len(pairs) - k):   # Holm: stop at the first non-rejection
             break

@@ -83,6 +83,18 @@ def test_holm_correction_is_family_wise():
     assert stat_ranks(many) == {"a": 1.0, "b": 1.0, "c": 1.0, "d": 1.0}
 
 
+def test_identical_methods_do_not_dilute_the_correction():
+    d = [1.0, 2.0, 3.0, 4.0, 5.0]
+    a = {i: 10.0 + x for i, x in enumerate(d)}
+    b = {i: 10.0 for i in range(5)}
+    p = paired_p_value(a, b)
+    assert 0.05 / 6 < p < 0.05 / 3
+    # 3 tested pairs (a vs each copy of b) and 3 decided without a test (the copies are
+    # identical): Holm over 3 pairs rejects; counting all 6 pairs would not
+    copies = {"a": a, "b": b, "b2": dict(b), "b3": dict(b)}
+    assert stat_ranks(copies) == {"a": 1.0, "b": 2.0, "b2": 2.0, "b3": 2.0}
+
+
 def test_stat_ranks_validates():
     with pytest.raises(ValueError, match="no scores"):
         stat_ranks({"a": {}, "b": {0: 1.0}})
