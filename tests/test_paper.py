@@ -28,7 +28,7 @@ def check_png(path: Path) -> None:
 @pytest.fixture(scope="module")
 def paper_dir(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("paper")
-    r = runner.invoke(app, ["paper", "--out", str(out), "--episodes", "2"])
+    r = runner.invoke(app, ["paper", "--out", str(out), "--episodes", "2", "--html"])
     assert r.exit_code == 0, r.output
     return out
 
@@ -46,6 +46,8 @@ def test_paper_figures(paper_dir):
         check_png(rep / "figures" / f"{name}.png")
         assert f"figures/{name}.png" in md
     assert "What this report lacks" not in md
+    page = (rep / "report.html").read_text(encoding="utf-8")
+    assert page.count('src="data:image/png;base64,') == 9
 
 
 def test_paper_tables(paper_dir):
