@@ -353,7 +353,8 @@ def draw_npd_heatmap(data: ReportData) -> tuple[Figure, object]:
         "x 100 of the mean performance, red = larger drop, blue = better than clean, white = "
         f"0; a symmetric scale centred at 0. {_n_text(ns)} episodes per condition; each cell "
         "is printed with the precision its 95 % CI supports (paired over seeds, delta "
-        "method; the table npd_max holds the unrounded values). An empty cell: undefined "
+        "method; the table npd_max holds the unrounded values); a bare 0 is exactly 0 (the "
+        "same score on every seed), 0.0 a value that rounds to 0. An empty cell: undefined "
         "(clean performance 0) or not run."))
     cols = [(t, d) for t in data.tasks for d in data.dims]
     if not cols:
