@@ -19,7 +19,7 @@ from agentcomm.bench.conditions import BenchSettings  # noqa: E402
 from agentcomm.bench.sweep import run_bench  # noqa: E402
 from agentcomm.report import figures as F  # noqa: E402
 from agentcomm.report.data import ReportData, dim_scale, short_label  # noqa: E402
-from agentcomm.report.tables import decimals, num  # noqa: E402
+from agentcomm.report.tables import Table, decimals, num  # noqa: E402
 
 METHODS = ("no-comm", "full", "compressed", "resilient")
 DIMS = ("latency", "loss", "conflict")
@@ -136,6 +136,10 @@ def test_precision_follows_the_ci():
     assert [decimals(h) for h in (12.0, 2.3, 0.28, 0.035, 0.0004, 0.0)] == [0, 0, 1, 2, 2, 1]
     assert num(-0.24, 0.1) == "-0.2" and num(-0.04, 0.3) == "0.0" and num(85.456, 0.05) \
         == "85.46"
+    t = Table("x", "t", ["mean", "±ci95"], [[96.123, 0.13], [57.44, 5.3], [80.0, 0.04]],
+              ci_of={"mean": "±ci95", "±ci95": "±ci95"})
+    assert t.text_rows() == [["96.1", "0.1"], ["57", "5"], ["80.00", "0.04"]]
+    assert t.csv().splitlines()[1] == "96.123,0.13"     # the files keep every digit
 
 
 def test_rank_plot_draws_the_statistical_ranks(data):

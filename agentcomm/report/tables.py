@@ -33,20 +33,30 @@ class Table:
     note: str = ""
     formats: dict[str, str] = field(default_factory=dict)
     inline: bool = True   # False: report.md links the files but does not repeat the rows
+    #: column -> the column holding its 95 % CI half-width: printed with the precision that
+    #: CI supports (:func:`decimals`), row by row; the CSV keeps every digit.
+    ci_of: dict[str, str] = field(default_factory=dict)
 
     # ---------------------------------------------------------------- formatting
-    def _fmt(self, col: str, v: Any) -> str:
+    def _fmt(self, col: str, v: Any, spec: str | None = None) -> str:
         if v is None or (isinstance(v, float) and math.isnan(v)):
             return ""
         if isinstance(v, (float, np.floating)):
-            text = format(float(v), self.formats.get(col, ".1f"))
+            text = format(float(v), spec or self.formats.get(col, ".1f"))
             return text[1:] if text.startswith("-") and not text.strip("-0.,") else text
         if isinstance(v, (int, np.integer)) and col in self.formats:
             return format(int(v), self.formats[col])
         return str(v)
 
+    def _spec(self, col: str, row: Sequence[Any]) -> str | None:
+        ci = self.ci_of.get(col)
+        if ci is None:
+            return None
+        half = row[self.columns.index(ci)]
+        return None if half is None else f".{decimals(float(half))}f"
+
     def text_rows(self) -> list[list[str]]:
-        return [[self._fmt(c, v) for c, v in zip(self.columns, r, strict=True)]
+        return [[self._fmt(c, v, self._spec(c, r)) for c, v in zip(self.columns, r, strict=True)]
                 for r in self.rows]
 
     def _numeric(self, j: int) -> bool:
@@ -145,7 +155,9 @@ def clean_table(data: ReportData) -> Table | None:
     return Table("clean", "Clean-channel performance (%): mean, 95 % CI half-width, std",
                  ["task", "method", "mean", "±ci95", "std", "n", "precision", "recall"], rows,
                  note="CP: F1 of the team output (precision and recall beside it); NAV: "
-                      "waypoints reached; SEARCH: targets found.", formats={"n": "d"})
+                      "waypoints reached; SEARCH: targets found. Mean, CI and std printed with "
+                      "the precision the CI supports (CSV: every digit).", formats={"n": "d"},
+                 ci_of={"mean": "±ci95", "±ci95": "±ci95", "std": "±ci95"})
 
 
 def _curve_metric_table(data: ReportData, name: str, title: str, fn, note: str
@@ -321,7 +333,8 @@ def conditions_table(data: ReportData) -> Table | None:
     return Table("conditions", "Fixed conditions: performance (%) and NPD against clean",
                  ["task", "method", "condition", "mean", "±ci95", "NPD %", "n",
                   "messages/step", "payload bits/step"], rows,
-                 formats={"n": "d", "payload bits/step": ",.0f"})
+                 formats={"n": "d", "payload bits/step": ",.0f"},
+                 ci_of={"mean": "±ci95", "±ci95": "±ci95"})
 
 
 def runtime_table(runtimes: Sequence[tuple[str, int, int, float]]) -> Table | None:
