@@ -53,6 +53,12 @@ class ChannelSettings:
     stale_steps: int = 0
     conflict: float = 0.0
     step_ms: float = STEP_MS
+    # --- models beyond the six dimensions (docs/channel-models.md); defaults leave them off,
+    # and ``to_dict`` omits them while they are, so earlier settings files are unchanged.
+    burst_reading: str = "autocorrelation"
+    gemodel: tuple[float, float, float, float] | None = None
+    loss_state: tuple[float, float, float, float, float] | None = None
+    conflict_mode: str = "element"
 
     def __post_init__(self) -> None:
         _check_range("latency_ms", self.latency_ms, 0.0, 60_000.0, "--latency-ms")
@@ -71,6 +77,57 @@ class ChannelSettings:
         _check_int("stale_steps", self.stale_steps, 0, 10_000, "--stale-steps")
         _check_range("conflict", self.conflict, 0.0, 1.0, "--conflict (a fraction)")
         _check_range("step_ms", self.step_ms, 1.0, 10_000.0, "--step-ms")
+        self._check_models()
+
+    def _check_models(self) -> None:
+        """Validate the netem-style and alternative-reading fields (all off by default)."""
+        if self.burst_reading not in BURST_READINGS:
+            raise SettingsError(f"--burst-reading {self.burst_reading!r} is unknown: choose "
+                                f"{' or '.join(BURST_READINGS)}")
+        if self.burst_reading != "autocorrelation":
+            if self.burst is None:
+                raise SettingsError("--burst-reading needs --burst B (the reading says what B "
+                                    "means)")
+            pi_b = ge_bad_share(self.loss)
+            if pi_b > 1.0 / (2.0 - self.burst) + 1e-12:
+                need = 2.0 - 1.0 / pi_b
+                raise SettingsError(
+                    f"--burst-reading persistence: at --loss {self.loss} the Bad state must hold "
+                    f"{pi_b:.1%} of steps, which P(stay Bad) = {self.burst} cannot reach; use "
+                    f"--burst >= {need:.3f} or --burst-reading autocorrelation")
+        if self.conflict_mode not in CONFLICT_MODES:
+            raise SettingsError(f"--conflict-mode {self.conflict_mode!r} is unknown: choose "
+                                f"{' or '.join(CONFLICT_MODES)}")
+        for name, flag, names, defaults in (
+                ("gemodel", "--gemodel", "P,R,1-H,1-K", _gemodel_defaults),
+                ("loss_state", "--loss-state", "P13,P31,P32,P23,P14", _state_defaults)):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if isinstance(value, (int, float)):
+                value = (value,)
+            try:
+                probs = tuple(float(v) for v in value)
+            except (TypeError, ValueError):
+                raise SettingsError(f"{flag} takes fractions {names}, got {value!r}") from None
+            n_max = names.count(",") + 1
+            if not 1 <= len(probs) <= n_max:
+                raise SettingsError(f"{flag} takes 1 to {n_max} fractions {names}, got "
+                                    f"{len(probs)}")
+            for label, v in zip(names.split(",")[: len(probs)], probs, strict=True):
+                _check_range(name, v, 0.0, 1.0, f"{flag} {label} (a fraction: 0.05 = 5 %)")
+            object.__setattr__(self, name, defaults(probs))
+            if self.loss or self.burst is not None:
+                raise SettingsError(f"{flag} defines the loss itself: drop --loss/--burst "
+                                    f"(got --loss {self.loss}, --burst {self.burst})")
+        if self.gemodel is not None and self.loss_state is not None:
+            raise SettingsError("give one loss model: --gemodel or --loss-state, not both")
+        if self.loss_state is not None:
+            p13, p31, p32, _, p14 = self.loss_state
+            if p13 + p14 > 1.0 + 1e-12 or p31 + p32 > 1.0 + 1e-12:
+                raise SettingsError(
+                    f"--loss-state: P13 + P14 ({p13 + p14:g}) and P31 + P32 ({p31 + p32:g}) are "
+                    "probabilities of leaving one state and must each be at most 1")
 
     # Derived quantities: one definition each, used by the rules and by the reports.
     @property
@@ -92,6 +149,16 @@ class ChannelSettings:
             return None
         return math.floor(self.budget * FULL_PAYLOAD_BITS + 1e-6)
 
+    @property
+    def loss_model(self) -> str:
+        """Which loss rule applies: bernoulli, gilbert-elliott (either reading of ``burst``),
+        gemodel (netem's four parameters) or 4-state (netem's ``loss state``)."""
+        if self.gemodel is not None:
+            return "gemodel"
+        if self.loss_state is not None:
+            return "4-state"
+        return "bernoulli" if self.burst is None else "gilbert-elliott"
+
     def is_clean(self) -> bool:
         return self == ChannelSettings(step_ms=self.step_ms)
 
@@ -103,10 +170,14 @@ class ChannelSettings:
 
     def label(self) -> str:
         act = self.active()
-        return ",".join(f"{k}={v}" for k, v in act.items()) or "clean"
+        return ",".join(f"{k}={_short(v)}" for k, v in act.items()) or "clean"
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        d = asdict(self)
+        for name in _OMITTED_AT_DEFAULT:
+            if d[name] == _DEFAULTS[name]:
+                del d[name]
+        return d
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ChannelSettings:
@@ -116,6 +187,47 @@ class ChannelSettings:
             raise SettingsError(f"unknown channel setting(s) {sorted(unknown)}; "
                                 f"known: {sorted(known)}")
         return cls(**data)
+
+
+def _short(value: Any) -> str:
+    """A label value without commas (labels join fields with commas): tuples use '/'."""
+    if isinstance(value, tuple):
+        return "/".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value)
+    return str(value)
+
+
+BURST_READINGS = ("autocorrelation", "persistence")
+CONFLICT_MODES = ("element", "message")
+#: Loss probabilities of the Gilbert-Elliott states behind ``--loss P --burst B`` (SPEC.md §3).
+GE_GOOD_LOSS = 0.02
+GE_BAD_LOSS = 0.95
+
+
+def ge_bad_share(mean_loss: float) -> float:
+    """SPEC's stationary Bad share ``pi_B = (p - 0.02) / 0.93`` clamped to [0, 1]."""
+    return min(1.0, max(0.0, (mean_loss - GE_GOOD_LOSS) / (GE_BAD_LOSS - GE_GOOD_LOSS)))
+
+
+def _gemodel_defaults(v: tuple[float, ...]) -> tuple[float, float, float, float]:
+    """netem's defaults for omitted gemodel fields: R = 1 - P, 1-H = 1, 1-K = 0."""
+    p = v[0]
+    r = v[1] if len(v) > 1 else 1.0 - p
+    return (p, r, v[2] if len(v) > 2 else 1.0, v[3] if len(v) > 3 else 0.0)
+
+
+def _state_defaults(v: tuple[float, ...]) -> tuple[float, float, float, float, float]:
+    """netem's defaults for omitted ``loss state`` fields: P31 = 1 - P13, P32 = 0, P23 = 1,
+    P14 = 0 (with P13 alone it is Bernoulli loss P13)."""
+    p13 = v[0]
+    rest = list(v[1:]) + [None] * (4 - len(v[1:]))
+    p31, p32, p23, p14 = rest
+    return (p13, 1.0 - p13 if p31 is None else p31, 0.0 if p32 is None else p32,
+            1.0 if p23 is None else p23, 0.0 if p14 is None else p14)
+
+
+_DEFAULTS = {f.name: f.default for f in fields(ChannelSettings)}
+#: Fields added after the first results were published: left out of ``to_dict`` while off.
+_OMITTED_AT_DEFAULT = ("burst_reading", "gemodel", "loss_state", "conflict_mode")
 
 
 @dataclass(frozen=True)

@@ -47,9 +47,11 @@ def fixed_conditions(channel: ChannelSettings) -> list[Condition]:
         return [clean]
     active = channel.active()
     impairment = "+".join(k for k in active if k != "step_ms") or "clean"
-    severity = float(next(iter(active.values()))) if len(active) == 1 else float("nan")
-    if isinstance(severity, bool):
-        severity = float("nan")
+    first = next(iter(active.values()))
+    # One numeric field is the condition's severity; a model given by several numbers (a
+    # gemodel tuple) or by name has none.
+    numeric = isinstance(first, (int, float)) and not isinstance(first, bool)
+    severity = float(first) if len(active) == 1 and numeric else float("nan")
     return [clean, Condition(impairment, None, severity, channel)]
 
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agentcomm.channel import rules
+from agentcomm.channel import loss, rules
 from agentcomm.core import Inbox, Outgoing, Topology
 from agentcomm.settings import ChannelSettings
 from agentcomm.wire import wire_sizes
@@ -110,15 +110,8 @@ class Channel:
         step = np.arange(T, dtype=np.uint64)[None, None, :, None]
         copy = np.arange(C, dtype=np.uint64)[None, None, None, :]
 
-        # D2: loss probability per copy; Gilbert-Elliott chains per link where asked for.
-        p_loss = np.broadcast_to(p.loss[:, None, None, None], (e, L, T, C))
-        if p.gilbert.any():
-            bad = rules.gilbert_bad_states(self.seeds[:, None].astype(np.uint64),
-                                           self.links[None, :], T, p.loss[:, None],
-                                           p.burst[:, None])
-            _, _, _, p_good, p_bad = rules.gilbert_params(p.loss, p.burst)
-            ge = np.where(bad, p_bad[:, None, None], p_good[:, None, None])[..., None]
-            p_loss = np.where(p.gilbert[:, None, None, None], ge, p_loss)
+        # D2: loss probability per copy under each episode's loss model (channel/loss.py).
+        p_loss = loss.copy_loss_probability(settings, self.seeds, self.links, T, C)
         self.lost = np.zeros((e, L, T, C), dtype=bool)
         if (p_loss > 0).any():
             self.lost = rules.loss_drops(seed, link, step, copy, p_loss)
