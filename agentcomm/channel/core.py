@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agentcomm.channel import loss, rules
+from agentcomm.channel import conflict, loss, rules
 from agentcomm.core import Inbox, Outgoing, Topology
 from agentcomm.settings import ChannelSettings
 from agentcomm.wire import wire_sizes
@@ -128,6 +128,7 @@ class Channel:
         self.phase = rules.stale_phase(self.seeds[:, None].astype(np.uint64), rcv,
                                        p.stale_period[:, None])
         self.conflict_on = bool((p.conflict > 0).any())
+        self._conflict_message = np.array([s.conflict_mode == "message" for s in settings], bool)
         self._budget_on = bool(np.isfinite(p.budget_bits).any())
         self._capacity_on = bool(np.isfinite(p.capacity_bits).any())
         self._seed_rank = np.unique(self.seeds, return_inverse=True)[1].reshape(-1)
@@ -301,6 +302,10 @@ class Channel:
         rows = present & (self.params.conflict[:, None] > 0)
         if not rows.any():
             return content
+        if self._conflict_message.any():  # the per-message reading (channel/conflict.py)
+            content, rows = self._conflict_per_message(content, rows, kept, send_step, copy)
+            if not rows.any():
+                return content
         e, L = present.shape
         # Episodes of one batch often share a seed (the same 30 seeds at every severity), so
         # hash each distinct copy identity once and spread the draws back.
@@ -319,6 +324,21 @@ class Channel:
         link = np.broadcast_to(self.links[None, :], (e, L))
         return rules.apply_conflict(content, kept, draws, thr, seed, link,
                                     send_step.astype(np.uint64), copy.astype(np.uint64))
+
+    def _conflict_per_message(self, content, rows, kept, send_step, copy):
+        """D6 per message on the rows of message-mode episodes; returns the content and the
+        rows left for the element rule."""
+        msg = rows & self._conflict_message[:, None]
+        e, L = rows.shape
+        seed = np.broadcast_to(self.seeds.astype(np.uint64)[:, None], (e, L))
+        link = np.broadcast_to(self.links[None, :], (e, L))
+        hit = msg & conflict.message_hit(seed, link, send_step.astype(np.uint64),
+                                         copy.astype(np.uint64), self.params.conflict[:, None])
+        if hit.any():
+            content = content.copy()
+            content[hit] = conflict.corrupt_rows(content[hit], kept[hit], seed[hit], link[hit],
+                                                 send_step[hit], copy[hit])
+        return content, rows & ~msg
 
     # ------------------------------------------------------------------------------------------
     def inbox(self, d: Delivery) -> Inbox:
