@@ -59,6 +59,11 @@ class ChannelSettings:
     gemodel: tuple[float, float, float, float] | None = None
     loss_state: tuple[float, float, float, float, float] | None = None
     conflict_mode: str = "element"
+    jitter_ms: float = 0.0
+    jitter_dist: str = "normal"
+    jitter_corr: float = 0.0
+    reorder: float = 0.0
+    duplicate: float = 0.0
 
     def __post_init__(self) -> None:
         _check_range("latency_ms", self.latency_ms, 0.0, 60_000.0, "--latency-ms")
@@ -95,6 +100,16 @@ class ChannelSettings:
                     f"--burst-reading persistence: at --loss {self.loss} the Bad state must hold "
                     f"{pi_b:.1%} of steps, which P(stay Bad) = {self.burst} cannot reach; use "
                     f"--burst >= {need:.3f} or --burst-reading autocorrelation")
+        _check_range("jitter_ms", self.jitter_ms, 0.0, 60_000.0, "--jitter-ms")
+        if self.jitter_dist not in JITTER_DISTS:
+            raise SettingsError(f"--jitter-dist {self.jitter_dist!r} is unknown: choose "
+                                f"{', '.join(JITTER_DISTS)}")
+        _check_range("jitter_corr", self.jitter_corr, 0.0, 0.99, "--jitter-corr")
+        _check_range("reorder", self.reorder, 0.0, 1.0, "--reorder (a fraction)")
+        _check_range("duplicate", self.duplicate, 0.0, 1.0, "--duplicate (a fraction)")
+        if self.reorder and not (self.latency_ms or self.jitter_ms):
+            raise SettingsError("--reorder sends some copies at once, ahead of delayed ones: it "
+                                "needs --latency-ms or --jitter-ms")
         if self.conflict_mode not in CONFLICT_MODES:
             raise SettingsError(f"--conflict-mode {self.conflict_mode!r} is unknown: choose "
                                 f"{' or '.join(CONFLICT_MODES)}")
@@ -198,6 +213,7 @@ def _short(value: Any) -> str:
 
 BURST_READINGS = ("autocorrelation", "persistence")
 CONFLICT_MODES = ("element", "message")
+JITTER_DISTS = ("normal", "pareto", "paretonormal", "uniform")
 #: Loss probabilities of the Gilbert-Elliott states behind ``--loss P --burst B`` (SPEC.md §3).
 GE_GOOD_LOSS = 0.02
 GE_BAD_LOSS = 0.95
@@ -227,7 +243,8 @@ def _state_defaults(v: tuple[float, ...]) -> tuple[float, float, float, float, f
 
 _DEFAULTS = {f.name: f.default for f in fields(ChannelSettings)}
 #: Fields added after the first results were published: left out of ``to_dict`` while off.
-_OMITTED_AT_DEFAULT = ("burst_reading", "gemodel", "loss_state", "conflict_mode")
+_OMITTED_AT_DEFAULT = ("burst_reading", "gemodel", "loss_state", "conflict_mode", "jitter_ms",
+                       "jitter_dist", "jitter_corr", "reorder", "duplicate")
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agentcomm.channel import conflict, loss, rules
+from agentcomm.channel import delay as delays
 from agentcomm.core import Inbox, Outgoing, Topology
 from agentcomm.settings import ChannelSettings
 from agentcomm.wire import wire_sizes
@@ -121,7 +122,17 @@ class Channel:
             self.delay = rules.copy_delays(seed, link, step, copy,
                                            p.latency_steps[:, None, None, None],
                                            p.async_max[:, None, None, None])
+        if any(delays.uses_delay_model(s) for s in settings):  # jitter, reordering
+            self.delay = delays.copy_delays(settings, self.seeds, self.links, T, C, self.delay)
+        # Duplication: a second instance of a copy slot, with its own loss and delay.
+        self.dup_arrival: np.ndarray | None = None
+        if any(s.duplicate > 0 for s in settings):
+            self._dup_made, self._dup_delay = delays.duplicates(settings, self.seeds, self.links,
+                                                               T, C, p_loss)
+            self.dup_arrival = np.full((e, L, T, C), -1, dtype=np.int64)
         self.max_delay = int(self.delay.max()) if self.delay.size else 0
+        if self.dup_arrival is not None and self._dup_delay.size:
+            self.max_delay = max(self.max_delay, int(self._dup_delay.max()))
         # D5: per-receiver phase
         self.stale_on = bool((p.stale_period > 1).any())
         rcv = topology.link_receiver[None, :]
@@ -201,6 +212,9 @@ class Channel:
         ok = reason == rules.IN_FLIGHT
         arrival = np.where(ok, t + self.delay[:, :, t], -1)
         self.arrival[:, :, t] = arrival
+        if self.dup_arrival is not None:  # the network's second instance of a passed copy
+            passed = sent & ~squeezed & self._dup_made[:, :, t]
+            self.dup_arrival[:, :, t] = np.where(passed, t + self._dup_delay[:, :, t], -1)
         self.kept[:, :, t] = kept
         if self._direct:
             self._current = out.content  # nothing is delayed: deliveries are this step's copies
@@ -225,8 +239,12 @@ class Channel:
         lo = max(0, t - self.max_delay)
         window = self.arrival[:, :, lo : t + 1]           # (E, L, W, C)
         hit = window == t
-        any_c = hit.any(axis=-1)                           # (E, L, W)
         arrived = hit.sum(axis=(-1, -2))
+        if self.dup_arrival is not None:  # both instances of a copy count as arrivals
+            dup_hit = self.dup_arrival[:, :, lo : t + 1] == t
+            arrived = arrived + dup_hit.sum(axis=(-1, -2))
+            hit = hit | dup_hit
+        any_c = hit.any(axis=-1)                           # (E, L, W)
         present = any_c.any(axis=-1)
         w = any_c.shape[-1]
         s_idx = w - 1 - np.argmax(any_c[..., ::-1], axis=-1)
