@@ -64,6 +64,7 @@ class ChannelSettings:
     jitter_corr: float = 0.0
     reorder: float = 0.0
     duplicate: float = 0.0
+    ber: float = 0.0
 
     def __post_init__(self) -> None:
         _check_range("latency_ms", self.latency_ms, 0.0, 60_000.0, "--latency-ms")
@@ -107,6 +108,8 @@ class ChannelSettings:
         _check_range("jitter_corr", self.jitter_corr, 0.0, 0.99, "--jitter-corr")
         _check_range("reorder", self.reorder, 0.0, 1.0, "--reorder (a fraction)")
         _check_range("duplicate", self.duplicate, 0.0, 1.0, "--duplicate (a fraction)")
+        _check_range("ber", self.ber, 0.0, 0.01, "--ber (bit-error rate: 1e-4 = one bit in "
+                     "10 000)")
         if self.reorder and not (self.latency_ms or self.jitter_ms):
             raise SettingsError("--reorder sends some copies at once, ahead of delayed ones: it "
                                 "needs --latency-ms or --jitter-ms")
@@ -244,7 +247,7 @@ def _state_defaults(v: tuple[float, ...]) -> tuple[float, float, float, float, f
 _DEFAULTS = {f.name: f.default for f in fields(ChannelSettings)}
 #: Fields added after the first results were published: left out of ``to_dict`` while off.
 _OMITTED_AT_DEFAULT = ("burst_reading", "gemodel", "loss_state", "conflict_mode", "jitter_ms",
-                       "jitter_dist", "jitter_corr", "reorder", "duplicate")
+                       "jitter_dist", "jitter_corr", "reorder", "duplicate", "ber")
 
 
 @dataclass(frozen=True)

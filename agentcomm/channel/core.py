@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agentcomm.channel import conflict, loss, rules
+from agentcomm.channel import biterror, conflict, loss, rules
 from agentcomm.channel import delay as delays
 from agentcomm.core import Inbox, Outgoing, Topology
 from agentcomm.settings import ChannelSettings
@@ -138,6 +138,11 @@ class Channel:
         rcv = topology.link_receiver[None, :]
         self.phase = rules.stale_phase(self.seeds[:, None].astype(np.uint64), rcv,
                                        p.stale_period[:, None])
+        self._ber = np.array([s.ber for s in settings], np.float64)
+        self._ber_on = bool(self._ber.any())
+        # Copy slots whose payload (only) took bit flips: their values are corrupted when handed.
+        self._flipped = np.zeros((e, L, T, C), dtype=bool) if self._ber_on else None
+        self._bits = np.zeros((e, L, T, C), dtype=np.int64) if self._ber_on else None
         self.conflict_on = bool((p.conflict > 0).any())
         self._conflict_message = np.array([s.conflict_mode == "message" for s in settings], bool)
         self._budget_on = bool(np.isfinite(p.budget_bits).any())
@@ -209,6 +214,8 @@ class Channel:
         reason = np.where(sent, rules.IN_FLIGHT, rules.NOT_SENT)
         reason = np.where(lost, rules.DROP_LOSS, reason)
         reason = np.where(squeezed, squeeze, reason)
+        if self._ber_on:  # bit errors on the wire message: a header hit is a rejection
+            reason = self._bit_errors_at_send(t, reason, kept, bits)
         ok = reason == rules.IN_FLIGHT
         arrival = np.where(ok, t + self.delay[:, :, t], -1)
         self.arrival[:, :, t] = arrival
@@ -216,6 +223,8 @@ class Channel:
             passed = sent & ~squeezed & self._dup_made[:, :, t]
             self.dup_arrival[:, :, t] = np.where(passed, t + self._dup_delay[:, :, t], -1)
         self.kept[:, :, t] = kept
+        if self._ber_on:
+            self._bits[:, :, t] = bits
         if self._direct:
             self._current = out.content  # nothing is delayed: deliveries are this step's copies
         else:
@@ -257,6 +266,8 @@ class Channel:
 
         kept = np.where(present, self._kept_flat.take(self._copy_index(send_step, copy)), 0)
         content = self._content(present, send_step, kept)
+        if self._ber_on:
+            content = self._bit_errors_at_delivery(content, present, send_step, copy, kept)
         if self.stale_on:
             refresh = rules.is_refresh(t, self.phase, self.params.stale_period[:, None])
             update = refresh & present
@@ -282,6 +293,34 @@ class Channel:
         if self.conflict_on:
             content = self._conflict(content, present, kept, np.maximum(send_step, 0), copy)
         return Delivery(present, send_step, copy, stale, kept, arrived, discarded, content)
+
+    def _bit_errors_at_send(self, t, reason, kept, bits):
+        """Reject copies whose header or framing took a flip; remember payload-only flips."""
+        e, L, C = reason.shape
+        fly = reason == rules.IN_FLIGHT
+        n_bits = 8 * wire_sizes(np.where(fly, kept, 0), np.where(fly, bits, 0))
+        seed = self.seeds.astype(np.uint64)[:, None, None]
+        pos = biterror.flip_positions(seed, self.links[None, :, None], np.uint64(t),
+                                      np.arange(C, dtype=np.uint64)[None, None, :], n_bits,
+                                      np.where(fly, self._ber[:, None, None], 0.0))
+        bad = fly & biterror.rejected(pos, np.where(fly, kept, 0), np.where(fly, bits, 0))
+        self._flipped[:, :, t] = fly & ~bad & (pos >= 0).any(axis=-1)
+        return np.where(bad, rules.DROP_CORRUPT, reason)
+
+    def _bit_errors_at_delivery(self, content, present, send_step, copy, kept):
+        """The values a receiver decodes from the handed copies that took payload flips."""
+        rows = present & self._flipped.reshape(-1).take(self._copy_index(send_step, copy))
+        if not rows.any():
+            return content
+        ei, li = np.nonzero(rows)
+        s, c, k = send_step[ei, li], copy[ei, li], kept[ei, li]
+        b = self._bits.reshape(-1).take(self._copy_index(send_step, copy)[ei, li])
+        pos = biterror.flip_positions(self.seeds[ei].astype(np.uint64), self.links[li],
+                                      s.astype(np.uint64), c.astype(np.uint64),
+                                      8 * wire_sizes(k, b), self._ber[ei])
+        content = content.copy()
+        content[ei, li] = biterror.corrupt_rows(content[ei, li], k, b, pos)
+        return content
 
     def _copy_index(self, send_step: np.ndarray, copy: np.ndarray) -> np.ndarray:
         """Flat index of (e, l, s, c) into the (E, L, T, C) decision arrays."""

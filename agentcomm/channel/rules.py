@@ -32,8 +32,11 @@ IN_FLIGHT = 0
 DROP_LOSS = 1
 DROP_BANDWIDTH = 2
 DROP_BUDGET = 3
+DROP_CORRUPT = 4   # bit errors hit the header or framing (channel/biterror.py)
+DROP_QUEUE = 5     # the link's queue was full (channel/queue.py)
 REASONS = {NOT_SENT: "not-sent", IN_FLIGHT: "in-flight", DROP_LOSS: "loss",
-           DROP_BANDWIDTH: "bandwidth", DROP_BUDGET: "budget"}
+           DROP_BANDWIDTH: "bandwidth", DROP_BUDGET: "budget", DROP_CORRUPT: "corrupt",
+           DROP_QUEUE: "queue"}
 
 
 def link_key(sender, receiver) -> np.ndarray:

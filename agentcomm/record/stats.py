@@ -12,7 +12,7 @@ from agentcomm.record.reader import Recording
 from agentcomm.settings import ChannelSettings
 
 PERCENTILES = (50, 90, 99)
-DROP_REASONS = ("loss", "bandwidth", "budget")
+DROP_REASONS = ("loss", "bandwidth", "budget", "corrupt", "queue")
 
 
 def _iso(ns: int | None) -> str | None:
