@@ -65,6 +65,10 @@ class ChannelSettings:
     reorder: float = 0.0
     duplicate: float = 0.0
     ber: float = 0.0
+    rate_bps: float | None = None
+    queue_bytes: int | None = None
+    trace_up: tuple[int, ...] | None = None
+    trace_down: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         _check_range("latency_ms", self.latency_ms, 0.0, 60_000.0, "--latency-ms")
@@ -110,6 +114,17 @@ class ChannelSettings:
         _check_range("duplicate", self.duplicate, 0.0, 1.0, "--duplicate (a fraction)")
         _check_range("ber", self.ber, 0.0, 0.01, "--ber (bit-error rate: 1e-4 = one bit in "
                      "10 000)")
+        if self.rate_bps is not None:
+            _check_range("rate_bps", self.rate_bps, 1_000.0, 1e11, "--rate-bps (bits per second)")
+        if self.queue_bytes is not None:
+            _check_int("queue_bytes", self.queue_bytes, 1, 1 << 40, "--queue-bytes")
+            if self.rate_bps is None and self.trace_up is None and self.trace_down is None:
+                raise SettingsError("--queue-bytes limits the queue of a rate-limited link: it "
+                                    "needs --rate-bps or --trace-up/--trace-down")
+        for name in ("trace_up", "trace_down"):
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, _check_trace(value, "--" + name.replace("_", "-")))
         if self.reorder and not (self.latency_ms or self.jitter_ms):
             raise SettingsError("--reorder sends some copies at once, ahead of delayed ones: it "
                                 "needs --latency-ms or --jitter-ms")
@@ -207,8 +222,23 @@ class ChannelSettings:
         return cls(**data)
 
 
+def _check_trace(value: Any, flag: str) -> tuple[int, ...]:
+    """A Mahimahi trace carried in the settings: non-decreasing whole ms, last one > 0."""
+    try:
+        ts = tuple(int(v) for v in value)
+    except (TypeError, ValueError):
+        raise SettingsError(f"{flag} must be a list of millisecond timestamps") from None
+    if not ts or ts[-1] <= 0 or ts[0] < 0 or any(b < a for a, b in zip(ts, ts[1:], strict=False)):
+        raise SettingsError(f"{flag}: a trace is non-decreasing whole milliseconds >= 0 whose "
+                            "last one (its period) is > 0")
+    return ts
+
+
 def _short(value: Any) -> str:
-    """A label value without commas (labels join fields with commas): tuples use '/'."""
+    """A label value without commas (labels join fields with commas): tuples use '/'; a trace
+    (a long tuple of ints) is named by its size and period."""
+    if isinstance(value, tuple) and len(value) > 8:
+        return f"{len(value)}op/{value[-1]}ms"
     if isinstance(value, tuple):
         return "/".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value)
     return str(value)
@@ -247,7 +277,8 @@ def _state_defaults(v: tuple[float, ...]) -> tuple[float, float, float, float, f
 _DEFAULTS = {f.name: f.default for f in fields(ChannelSettings)}
 #: Fields added after the first results were published: left out of ``to_dict`` while off.
 _OMITTED_AT_DEFAULT = ("burst_reading", "gemodel", "loss_state", "conflict_mode", "jitter_ms",
-                       "jitter_dist", "jitter_corr", "reorder", "duplicate", "ber")
+                       "jitter_dist", "jitter_corr", "reorder", "duplicate", "ber",
+                       "rate_bps", "queue_bytes", "trace_up", "trace_down")
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agentcomm.channel import biterror, conflict, loss, rules
+from agentcomm.channel import biterror, conflict, loss, queue, rules
 from agentcomm.channel import delay as delays
 from agentcomm.core import Inbox, Outgoing, Topology
 from agentcomm.settings import ChannelSettings
@@ -131,6 +131,14 @@ class Channel:
                                                                T, C, p_loss)
             self.dup_arrival = np.full((e, L, T, C), -1, dtype=np.int64)
         self.max_delay = int(self.delay.max()) if self.delay.size else 0
+        # A rate-limited link (channel/queue.py): a copy may wait until the episode ends.
+        self._queue_on = any(queue.uses_queue(s) for s in settings)
+        if self._queue_on:
+            self._capacity = queue.capacities(settings, topology, T)
+            self._backlog = np.zeros((e, L))
+            self._queue_limit = np.array([np.inf if s.queue_bytes is None else
+                                          8.0 * s.queue_bytes for s in settings])
+            self.max_delay += T
         if self.dup_arrival is not None and self._dup_delay.size:
             self.max_delay = max(self.max_delay, int(self._dup_delay.max()))
         # D5: per-receiver phase
@@ -214,10 +222,17 @@ class Channel:
         reason = np.where(sent, rules.IN_FLIGHT, rules.NOT_SENT)
         reason = np.where(lost, rules.DROP_LOSS, reason)
         reason = np.where(squeezed, squeeze, reason)
+        extra = 0
+        if self._queue_on:  # a rate-limited link: copies wait in its queue or are dropped
+            entered = sent & ~((kept == 0) & (n > 0))
+            sizes = 8 * wire_sizes(np.where(entered, kept, 0), np.where(entered, bits, 0))
+            acc, extra, self._backlog = queue.enqueue(self._backlog, self._capacity[:, :, t:],
+                                                      sizes, entered, self._queue_limit)
+            reason = np.where(entered & ~acc, rules.DROP_QUEUE, reason)
         if self._ber_on:  # bit errors on the wire message: a header hit is a rejection
             reason = self._bit_errors_at_send(t, reason, kept, bits)
         ok = reason == rules.IN_FLIGHT
-        arrival = np.where(ok, t + self.delay[:, :, t], -1)
+        arrival = np.where(ok, t + self.delay[:, :, t] + extra, -1)
         self.arrival[:, :, t] = arrival
         if self.dup_arrival is not None:  # the network's second instance of a passed copy
             passed = sent & ~squeezed & self._dup_made[:, :, t]

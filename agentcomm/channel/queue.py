@@ -1,0 +1,89 @@
+"""A rate-limited link with a drop-tail queue, per link: copies wait for capacity.
+
+The real-network counterpart to D3's truncation (both stay): instead of cutting a copy, the
+link carries ``capacity[t]`` bits in step ``t`` (a constant ``--rate-bps`` or a Mahimahi trace,
+channel/trace.py) and the copies that do not fit wait in a FIFO queue, so their delay grows.
+A copy is dropped (reason ``queue``) when the bits already waiting plus its own exceed the
+queue limit (``--queue-bytes``; unlimited when absent).
+
+The queue is a fluid FIFO in step units.  Copies enter at their send step in copy order, with
+their wire size (header and body, :func:`agentcomm.wire.wire_sizes`).  Copy ``c`` leaves when
+the capacity from step ``t`` on covers the backlog ahead of it plus itself; it waits ``k``
+extra steps, the smallest ``k`` with ``cap[t] + ... + cap[t + k] >= backlog + bits ahead +
+own bits``.  Capacity not used in a step is lost (an empty queue cannot bank it), as on
+``mm-link``.  Every copy put on the wire enters the queue, including copies the link then loses
+or corrupts (loss happens on the link, after the queue; a copy lost in transit still used its
+capacity, as with the bit budget).  Nothing here is random.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from agentcomm.channel.trace import OPPORTUNITY_BYTES, opportunities_per_step
+from agentcomm.core import Topology
+from agentcomm.settings import ChannelSettings
+from agentcomm.wire import COORDINATOR
+
+
+def uses_queue(s: ChannelSettings) -> bool:
+    return s.rate_bps is not None or s.trace_up is not None or s.trace_down is not None
+
+
+def link_capacity(s: ChannelSettings, topology: Topology, n_steps: int) -> np.ndarray:
+    """Bits each link can carry in each step, (L, T): the trace of the link's direction (links
+    sent by the coordinator go *down* to an agent, links sent by an agent go *up*), else the
+    constant rate, else unlimited (inf)."""
+    n_links = topology.n_links
+    cap = np.full((n_links, n_steps), np.inf)
+    if s.rate_bps is not None:
+        cap[:] = s.rate_bps * s.step_ms / 1000.0
+    down = np.asarray(topology.link_sender) == COORDINATOR
+    for trace, rows in ((s.trace_down, down), (s.trace_up, ~down)):
+        if trace is not None and rows.any():
+            per_step = opportunities_per_step(trace, n_steps, s.step_ms) * OPPORTUNITY_BYTES * 8
+            cap[rows] = per_step[None, :]
+    return cap
+
+
+def capacities(settings: Sequence[ChannelSettings], topology: Topology, n_steps: int
+               ) -> np.ndarray:
+    """(E, L, T) capacity in bits, inf where an episode has no rate limit."""
+    cache: dict[ChannelSettings, np.ndarray] = {}
+    out = np.empty((len(settings), topology.n_links, n_steps))
+    for e, s in enumerate(settings):
+        if s not in cache:
+            cache[s] = link_capacity(s, topology, n_steps) if uses_queue(s) else np.full(
+                (topology.n_links, n_steps), np.inf)
+        out[e] = cache[s]
+    return out
+
+
+def enqueue(backlog: np.ndarray, cap_ahead: np.ndarray, sizes: np.ndarray, entered: np.ndarray,
+            limit_bits: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One step of every link's queue.
+
+    ``backlog`` (E, L) bits waiting at the start of the step; ``cap_ahead`` (E, L, W) capacity
+    of this step and the ones after it; ``sizes`` and ``entered`` (E, L, C) the copies put on
+    the link in copy order; ``limit_bits`` (E,) the queue limit (inf: none).  Returns
+    (accepted (E, L, C), extra steps of waiting (E, L, C) -- W or more means not before the
+    window ends, and the backlog at the start of the next step (E, L)).
+    """
+    sizes = np.where(entered, sizes, 0).astype(np.float64)
+    n_copies = sizes.shape[-1]
+    accepted = np.zeros(sizes.shape, dtype=bool)
+    ahead = backlog.astype(np.float64).copy()
+    limit = np.asarray(limit_bits, dtype=np.float64)[:, None]
+    depart = np.zeros(sizes.shape, dtype=np.float64)
+    for c in range(n_copies):
+        ok = entered[..., c] & (ahead + sizes[..., c] <= limit)
+        ahead = ahead + np.where(ok, sizes[..., c], 0.0)
+        accepted[..., c] = ok
+        depart[..., c] = ahead
+    served = np.cumsum(cap_ahead, axis=-1)                         # (E, L, W)
+    extra = (served[:, :, None, :] < depart[..., None]).sum(axis=-1)
+    extra = np.where(accepted, extra, 0)
+    first = cap_ahead[..., 0] if cap_ahead.shape[-1] else np.zeros_like(ahead)
+    return accepted, extra.astype(np.int64), np.maximum(ahead - first, 0.0)
