@@ -69,6 +69,7 @@ class ChannelSettings:
     queue_bytes: int | None = None
     trace_up: tuple[int, ...] | None = None
     trace_down: tuple[int, ...] | None = None
+    schedule: tuple[ScheduleChange, ...] | None = None
 
     def __post_init__(self) -> None:
         _check_range("latency_ms", self.latency_ms, 0.0, 60_000.0, "--latency-ms")
@@ -125,6 +126,8 @@ class ChannelSettings:
             value = getattr(self, name)
             if value is not None:
                 object.__setattr__(self, name, _check_trace(value, "--" + name.replace("_", "-")))
+        if self.schedule is not None:
+            self._check_schedule()
         if self.reorder and not (self.latency_ms or self.jitter_ms):
             raise SettingsError("--reorder sends some copies at once, ahead of delayed ones: it "
                                 "needs --latency-ms or --jitter-ms")
@@ -182,6 +185,35 @@ class ChannelSettings:
             return None
         return math.floor(self.budget * FULL_PAYLOAD_BITS + 1e-6)
 
+    def _check_schedule(self) -> None:
+        """Normalise the changes and check that every step's settings are valid."""
+        changes = self.schedule
+        if isinstance(changes, (list, tuple)):
+            changes = tuple(c if isinstance(c, ScheduleChange) else ScheduleChange.from_dict(c)
+                            for c in changes)
+        else:
+            raise SettingsError("--schedule must be a list of changes")
+        object.__setattr__(self, "schedule", changes or None)
+        base = replace(self, schedule=None)
+        for i, c in enumerate(changes, start=1):
+            for t in sorted({c.start, c.start + max(c.steps() - 1, 0)}):
+                try:
+                    replace(base, **c.values_at(t))
+                except SettingsError as exc:
+                    raise SettingsError(f"schedule change {i} ({c.describe()}) at step {t}: "
+                                        f"{exc}") from None
+
+    def at_step(self, t: int) -> ChannelSettings:
+        """The settings in force at step ``t``: the base with every change covering ``t``
+        applied in file order (a later change wins), without the schedule itself."""
+        if self.schedule is None:
+            return self
+        over: dict[str, Any] = {}
+        for c in self.schedule:
+            if c.covers(t):
+                over.update(c.values_at(t))
+        return replace(self, schedule=None, **over)
+
     @property
     def loss_model(self) -> str:
         """Which loss rule applies: bernoulli, gilbert-elliott (either reading of ``burst``),
@@ -222,6 +254,80 @@ class ChannelSettings:
         return cls(**data)
 
 
+#: Fields a schedule may not change: the step length is the clock itself, the budget is known
+#: to budget-aware methods at the start, and schedules do not nest.
+UNSCHEDULABLE = ("step_ms", "budget", "schedule")
+
+
+@dataclass(frozen=True)
+class ScheduleChange:
+    """Channel fields set over the steps ``start <= t < end`` (``end`` None: to the end).
+
+    ``values`` holds (field, value) pairs; a numeric value given as a pair (a, b) is a ramp,
+    linear from a at ``start`` to b at ``end - 1`` (whole-step fields are rounded).
+    """
+
+    start: int
+    end: int | None
+    values: tuple[tuple[str, Any], ...]
+
+    def __post_init__(self) -> None:
+        _check_int("start", self.start, 0, 10**9, "schedule 'from'")
+        if self.end is not None:
+            _check_int("end", self.end, self.start + 1, 10**9,
+                       f"schedule 'to' (after 'from' = {self.start})")
+        known = {f.name: f for f in fields(ChannelSettings)}
+        vals = []
+        for name, value in (self.values.items() if isinstance(self.values, dict)
+                            else self.values):
+            if name not in known or name in UNSCHEDULABLE:
+                ok = sorted(set(known) - set(UNSCHEDULABLE))
+                raise SettingsError(f"schedule cannot set {name!r}; it sets any of {ok}")
+            if isinstance(value, list):
+                value = tuple(value)
+            if self._is_ramp(name, value) and self.end is None:
+                raise SettingsError(f"schedule ramp of {name} needs a 'to' step")
+            vals.append((name, value))
+        if not vals:
+            raise SettingsError(f"schedule change at step {self.start} sets nothing")
+        object.__setattr__(self, "values", tuple(vals))
+
+    @staticmethod
+    def _is_ramp(name: str, value: Any) -> bool:
+        numeric = name not in ("gemodel", "loss_state", "trace_up", "trace_down")
+        return numeric and isinstance(value, tuple) and len(value) == 2
+
+    def covers(self, t: int) -> bool:
+        return self.start <= t and (self.end is None or t < self.end)
+
+    def steps(self) -> int:
+        return 1 if self.end is None else self.end - self.start
+
+    def values_at(self, t: int) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for name, value in self.values:
+            if self._is_ramp(name, value):
+                a, b = (float(v) for v in value)
+                span = max(self.steps() - 1, 1)
+                x = a + (b - a) * min(max(t - self.start, 0), span) / span
+                default = _DEFAULTS[name]
+                value = int(round(x)) if isinstance(default, int) and not isinstance(
+                    default, bool) else round(x, 12)
+            out[name] = value
+        return out
+
+    def describe(self) -> str:
+        end = "end" if self.end is None else self.end
+        return f"steps {self.start}-{end}"
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ScheduleChange:
+        if not isinstance(d, dict):
+            raise SettingsError(f"a schedule change is a table of fields, got {d!r}")
+        return cls(d.get("start", 0), d.get("end"),
+                   tuple((k, v) for k, v in (d.get("values") or [])))
+
+
 def _check_trace(value: Any, flag: str) -> tuple[int, ...]:
     """A Mahimahi trace carried in the settings: non-decreasing whole ms, last one > 0."""
     try:
@@ -237,6 +343,10 @@ def _check_trace(value: Any, flag: str) -> tuple[int, ...]:
 def _short(value: Any) -> str:
     """A label value without commas (labels join fields with commas): tuples use '/'; a trace
     (a long tuple of ints) is named by its size and period."""
+    if isinstance(value, tuple) and value and isinstance(value[0], ScheduleChange):
+        return ";".join(f"{c.start}-{'' if c.end is None else c.end}:" + "+".join(
+            f"{k}={'..'.join(map(str, v)) if isinstance(v, tuple) else v}" for k, v in c.values)
+            for c in value)
     if isinstance(value, tuple) and len(value) > 8:
         return f"{len(value)}op/{value[-1]}ms"
     if isinstance(value, tuple):
@@ -278,7 +388,7 @@ _DEFAULTS = {f.name: f.default for f in fields(ChannelSettings)}
 #: Fields added after the first results were published: left out of ``to_dict`` while off.
 _OMITTED_AT_DEFAULT = ("burst_reading", "gemodel", "loss_state", "conflict_mode", "jitter_ms",
                        "jitter_dist", "jitter_corr", "reorder", "duplicate", "ber",
-                       "rate_bps", "queue_bytes", "trace_up", "trace_down")
+                       "rate_bps", "queue_bytes", "trace_up", "trace_down", "schedule")
 
 
 @dataclass(frozen=True)

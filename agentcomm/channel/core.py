@@ -94,6 +94,14 @@ class Load:
 class Channel:
     """Impairs the copies of a batch of ``E`` episodes over a task's topology for ``n_steps``."""
 
+    def __new__(cls, settings: Sequence[ChannelSettings] = (), *args, **kwargs):
+        # Settings with a schedule (channel/schedule.py) get a channel whose parameters change
+        # at step boundaries; every caller keeps constructing ``Channel``.
+        if cls is Channel and any(s.schedule for s in settings):
+            from agentcomm.channel.schedule import ScheduledChannel
+            return super().__new__(ScheduledChannel)
+        return super().__new__(cls)
+
     def __init__(self, settings: Sequence[ChannelSettings], seeds: np.ndarray, topology: Topology,
                  n_steps: int, copies: int, dim: int) -> None:
         self.params = p = ChannelParams.from_settings(settings)
@@ -151,6 +159,7 @@ class Channel:
         # Copy slots whose payload (only) took bit flips: their values are corrupted when handed.
         self._flipped = np.zeros((e, L, T, C), dtype=bool) if self._ber_on else None
         self._bits = np.zeros((e, L, T, C), dtype=np.int64) if self._ber_on else None
+        self._ber_sent = np.zeros((e, L, T, C)) if self._ber_on else None
         self.conflict_on = bool((p.conflict > 0).any())
         self._conflict_message = np.array([s.conflict_mode == "message" for s in settings], bool)
         self._budget_on = bool(np.isfinite(p.budget_bits).any())
@@ -240,6 +249,7 @@ class Channel:
         self.kept[:, :, t] = kept
         if self._ber_on:
             self._bits[:, :, t] = bits
+            self._ber_sent[:, :, t] = self._ber[:, None, None]
         if self._direct:
             self._current = out.content  # nothing is delayed: deliveries are this step's copies
         else:
@@ -329,10 +339,11 @@ class Channel:
             return content
         ei, li = np.nonzero(rows)
         s, c, k = send_step[ei, li], copy[ei, li], kept[ei, li]
-        b = self._bits.reshape(-1).take(self._copy_index(send_step, copy)[ei, li])
+        idx = self._copy_index(send_step, copy)[ei, li]
+        b = self._bits.reshape(-1).take(idx)
         pos = biterror.flip_positions(self.seeds[ei].astype(np.uint64), self.links[li],
                                       s.astype(np.uint64), c.astype(np.uint64),
-                                      8 * wire_sizes(k, b), self._ber[ei])
+                                      8 * wire_sizes(k, b), self._ber_sent.reshape(-1).take(idx))
         content = content.copy()
         content[ei, li] = biterror.corrupt_rows(content[ei, li], k, b, pos)
         return content
