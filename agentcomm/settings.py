@@ -198,7 +198,7 @@ class ChannelSettings:
         for i, c in enumerate(changes, start=1):
             for t in sorted({c.start, c.start + max(c.steps() - 1, 0)}):
                 try:
-                    replace(base, **c.values_at(t))
+                    _overridden(base, c.values_at(t))
                 except SettingsError as exc:
                     raise SettingsError(f"schedule change {i} ({c.describe()}) at step {t}: "
                                         f"{exc}") from None
@@ -212,7 +212,7 @@ class ChannelSettings:
         for c in self.schedule:
             if c.covers(t):
                 over.update(c.values_at(t))
-        return replace(self, schedule=None, **over)
+        return _overridden(replace(self, schedule=None), over)
 
     @property
     def loss_model(self) -> str:
@@ -326,6 +326,22 @@ class ScheduleChange:
             raise SettingsError(f"a schedule change is a table of fields, got {d!r}")
         return cls(d.get("start", 0), d.get("end"),
                    tuple((k, v) for k, v in (d.get("values") or [])))
+
+
+def _overridden(base: ChannelSettings, over: dict[str, Any]) -> ChannelSettings:
+    """``base`` with a schedule's fields set.  Loss models replace each other: a change that
+    sets ``loss``/``burst`` (an outage, say) drops a base gemodel or 4-state model for its
+    steps, and one that sets a model drops the base's loss and burst."""
+    over = dict(over)
+    if ({"loss", "burst"} & set(over)) and not ({"gemodel", "loss_state"} & set(over)):
+        over.setdefault("gemodel", None)
+        over.setdefault("loss_state", None)
+    if {"gemodel", "loss_state"} & set(over) and any(over.get(k) for k in ("gemodel",
+                                                                          "loss_state")):
+        over.setdefault("loss", 0.0)
+        over.setdefault("burst", None)
+        over.setdefault("gemodel" if "loss_state" in over else "loss_state", None)
+    return replace(base, **over)
 
 
 def _check_trace(value: Any, flag: str) -> tuple[int, ...]:

@@ -144,3 +144,14 @@ def test_bench_runs_a_schedule_and_records_it(tmp_path):
     assert len(sched) == 8 and "schedule=10-14:loss=1.0" in sched[0].condition
     again = run_bench(s)
     assert [r.performance for r in res.episodes] == [r.performance for r in again.episodes]
+
+
+def test_loss_models_replace_each_other_in_a_change():
+    base = ChannelSettings(gemodel=(0.05, 0.3, 1.0, 0.0),
+                           schedule=(ScheduleChange(10, 14, (("loss", 1.0),)),
+                                     ScheduleChange(20, 25, (("loss_state", (0.1,)),))))
+    assert base.at_step(12).loss_model == "bernoulli" and base.at_step(12).loss == 1.0
+    assert base.at_step(5).loss_model == "gemodel"
+    assert base.at_step(22).loss_model == "4-state" and base.at_step(22).gemodel is None
+    _, txs, _ = run(base, steps=30)
+    assert all((txs[t].reason == rules.DROP_LOSS).all() for t in range(10, 14))

@@ -17,9 +17,10 @@ from agentcomm.bench.sweep import BenchResults, run_bench
 from agentcomm.cli import options as opt
 from agentcomm.cli.output import err, fail, out, progress_bar
 from agentcomm.metrics import aurc
-from agentcomm.settings import DIMENSIONS, SettingsError
+from agentcomm.settings import DIMENSIONS, ChannelSettings, SettingsError
 
 
+@opt.with_channel
 def bench(
     task: Annotated[list[str] | None, typer.Option(
         "--task", help="cp | nav | search | all (repeatable)")] = None,
@@ -29,9 +30,7 @@ def bench(
     sweep: Annotated[list[str] | None, typer.Option(
         "--sweep", help="latency | loss | bandwidth | async | stale | conflict | all "
                         "(repeatable): 11 severities each")] = None,
-    latency_ms: opt.LatencyMs = 0.0, loss: opt.Loss = 0.0, burst: opt.Burst = None,
-    bandwidth: opt.Bandwidth = 0.0, budget: opt.Budget = None, async_steps: opt.AsyncSteps = 0,
-    stale_steps: opt.StaleSteps = 0, conflict: opt.Conflict = 0.0, step_ms: opt.StepMs = 40.0,
+    channel: ChannelSettings = ChannelSettings(),
     episodes: opt.Episodes = 30, seed: opt.Seed = 42, agents: opt.Agents = 4,
     param: opt.Params = None, out_dir: opt.Out = None, as_json: opt.Json = False,
     force: Annotated[bool, typer.Option(
@@ -43,10 +42,7 @@ def bench(
             tasks=expand(task or ["all"], ALL_TASKS, "task"),
             methods=expand(method or ["all"], ALL_METHODS, "method", allow_custom=True),
             sweep=expand(sweep or [], ALL_DIMENSIONS, "sweep dimension"),
-            channel=opt.channel_settings(
-                latency_ms=latency_ms, loss=loss, burst=burst, bandwidth=bandwidth,
-                budget=budget, async_steps=async_steps, stale_steps=stale_steps,
-                conflict=conflict, step_ms=step_ms),
+            channel=channel,
             episodes=episodes, seed=seed, n_agents=agents,
             method_params=opt.method_params(param))
         # Build every method once up front so a bad name or parameter fails before any work.

@@ -14,7 +14,7 @@ import typer
 from agentcomm.cli import options as opt
 from agentcomm.cli.bench import print_summary
 from agentcomm.cli.output import err, fail, progress_bar
-from agentcomm.settings import SettingsError
+from agentcomm.settings import ChannelSettings, SettingsError
 
 Connect = Annotated[list[str] | None, typer.Option(
     "--connect", help="Zenoh endpoint to connect to, e.g. tcp/hostA:7447 (repeatable)")]
@@ -94,13 +94,6 @@ def _bench_settings(task, method, channel, episodes, seed, agents, param, sweep=
     return settings
 
 
-def _channel(latency_ms, loss, burst, bandwidth, budget, async_steps, stale_steps, conflict,
-             step_ms):
-    return opt.channel_settings(latency_ms=latency_ms, loss=loss, burst=burst,
-                                bandwidth=bandwidth, budget=budget, async_steps=async_steps,
-                                stale_steps=stale_steps, conflict=conflict, step_ms=step_ms)
-
-
 def _role_config(role, ident, run, listen, connect, parent_pid, timeout, multicast,
                  claims=None, options=None):
     from agentcomm.transport.runtime import RoleConfig
@@ -119,11 +112,10 @@ def _exit(code: int) -> None:
 # ---------------------------------------------------------------------------------------------
 
 
+@opt.with_channel
 def up(
     task: TaskOpt = None, method: MethodOpt = None, sweep: SweepOpt = None,
-    latency_ms: opt.LatencyMs = 0.0, loss: opt.Loss = 0.0, burst: opt.Burst = None,
-    bandwidth: opt.Bandwidth = 0.0, budget: opt.Budget = None, async_steps: opt.AsyncSteps = 0,
-    stale_steps: opt.StaleSteps = 0, conflict: opt.Conflict = 0.0, step_ms: opt.StepMs = 40.0,
+    channel: ChannelSettings = ChannelSettings(),
     episodes: EpisodesUp = 1, seed: opt.Seed = 42, agents: opt.Agents = 4,
     param: opt.Params = None, as_json: opt.Json = False,
     concurrency: Concurrency = 1, clock: Clock = "lockstep",
@@ -156,8 +148,6 @@ def up(
     if timeout <= 0:
         fail(f"--timeout {timeout} must be positive")
     try:
-        channel = _channel(latency_ms, loss, burst, bandwidth, budget, async_steps,
-                           stale_steps, conflict, step_ms)
         settings = _bench_settings(task, method, channel, episodes, seed, agents, param, sweep)
     except (SettingsError, ValueError, TypeError) as exc:
         fail(str(exc))
@@ -191,11 +181,10 @@ def up(
               f"in {results.seconds:.2f} s (run {opts.run})")
 
 
+@opt.with_channel
 def env(
     task: TaskOpt = None, method: MethodOpt = None, sweep: SweepOpt = None,
-    latency_ms: opt.LatencyMs = 0.0, loss: opt.Loss = 0.0, burst: opt.Burst = None,
-    bandwidth: opt.Bandwidth = 0.0, budget: opt.Budget = None, async_steps: opt.AsyncSteps = 0,
-    stale_steps: opt.StaleSteps = 0, conflict: opt.Conflict = 0.0, step_ms: opt.StepMs = 40.0,
+    channel: ChannelSettings = ChannelSettings(),
     episodes: EpisodesUp = 1, seed: opt.Seed = 42, agents: opt.Agents = 4,
     param: opt.Params = None, as_json: opt.Json = False,
     concurrency: Concurrency = 1, clock: Clock = "lockstep",
@@ -216,8 +205,6 @@ def env(
         options = json.loads(plan)
     else:
         try:
-            channel = _channel(latency_ms, loss, burst, bandwidth, budget, async_steps,
-                               stale_steps, conflict, step_ms)
             settings = _bench_settings(task, method, channel, episodes, seed, agents, param, sweep)
         except (SettingsError, ValueError, TypeError) as exc:
             fail(str(exc))
@@ -304,10 +291,9 @@ def agent(
     _exit(_run_role(node.run(config, ident)))
 
 
+@opt.with_channel
 def proxy(
-    latency_ms: opt.LatencyMs = 0.0, loss: opt.Loss = 0.0, burst: opt.Burst = None,
-    bandwidth: opt.Bandwidth = 0.0, budget: opt.Budget = None, async_steps: opt.AsyncSteps = 0,
-    stale_steps: opt.StaleSteps = 0, conflict: opt.Conflict = 0.0, step_ms: opt.StepMs = 40.0,
+    channel: ChannelSettings = ChannelSettings(),
     run: Run = "default", listen: Listen = None, connect: Connect = None,
     timeout: Timeout = 30.0, multicast: Multicast = False, parent_pid: ParentPid = None,
     zenoh_config: ZenohConfig = None,
@@ -321,8 +307,6 @@ def proxy(
     from agentcomm.protocol.hooks import load_observer
     from agentcomm.roles import proxy as proxy_mod
     try:
-        channel = _channel(latency_ms, loss, burst, bandwidth, budget, async_steps,
-                           stale_steps, conflict, step_ms)
         obs = load_observer(observer, record, run)
     except (SettingsError, ValueError, TypeError) as exc:
         fail(str(exc))
