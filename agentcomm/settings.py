@@ -100,7 +100,8 @@ class ChannelSettings:
                 raise SettingsError("--burst-reading needs --burst B (the reading says what B "
                                     "means)")
             pi_b = ge_bad_share(self.loss)
-            if pi_b > 1.0 / (2.0 - self.burst) + 1e-12:
+            # pi_B = 1 (loss >= 95 %) is SPEC's edge: the chain stays Bad, losing ``loss``.
+            if 1.0 / (2.0 - self.burst) + 1e-12 < pi_b < 1.0:
                 need = 2.0 - 1.0 / pi_b
                 raise SettingsError(
                     f"--burst-reading persistence: at --loss {self.loss} the Bad state must hold "

@@ -39,11 +39,14 @@ def persistence_params(mean_loss: float, burst: float) -> tuple[float, float, fl
     ``P(B->G) = 1 - b``; stationarity ``pi_B = g2b / (g2b + b2g)`` gives
     ``g2b = pi_B (1 - b) / (1 - pi_B)``.  The state losses and pi_B are SPEC's (with the same
     edge rule as :func:`rules.gilbert_params`), so the mean loss is the target exactly.  Feasible
-    only while ``pi_B <= 1 / (2 - b)`` (settings refuse the rest).
+    only while ``pi_B <= 1 / (2 - b)`` (settings refuse the rest), or at SPEC's edge
+    ``pi_B = 1`` (loss >= 95 %), where the chain stays Bad as in the autocorrelation reading.
     """
     pi_b = ge_bad_share(mean_loss)
+    if pi_b >= 1.0:  # SPEC's edge (loss >= 95 %): always Bad, the Bad state losing the target
+        return 1.0, 1.0, 0.0, min(GE_GOOD_LOSS, mean_loss), max(GE_BAD_LOSS, mean_loss)
     b2g = 1.0 - burst
-    g2b = 1.0 if pi_b >= 1.0 else min(1.0, pi_b * b2g / (1.0 - pi_b))
+    g2b = min(1.0, pi_b * b2g / (1.0 - pi_b))
     return pi_b, g2b, b2g, min(GE_GOOD_LOSS, mean_loss), max(GE_BAD_LOSS, mean_loss)
 
 
