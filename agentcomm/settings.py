@@ -69,6 +69,7 @@ class ChannelSettings:
     queue_bytes: int | None = None
     trace_up: tuple[int, ...] | None = None
     trace_down: tuple[int, ...] | None = None
+    trace_start: str = "zero"
     schedule: tuple[ScheduleChange, ...] | None = None
 
     def __post_init__(self) -> None:
@@ -123,6 +124,11 @@ class ChannelSettings:
             if self.rate_bps is None and self.trace_up is None and self.trace_down is None:
                 raise SettingsError("--queue-bytes limits the queue of a rate-limited link: it "
                                     "needs --rate-bps or --trace-up/--trace-down")
+        if self.trace_start not in TRACE_STARTS:
+            raise SettingsError(f"--trace-start {self.trace_start!r} is unknown: choose "
+                                f"{' or '.join(TRACE_STARTS)}")
+        if self.trace_start != "zero" and self.trace_up is None and self.trace_down is None:
+            raise SettingsError("--trace-start needs --trace-up or --trace-down")
         for name in ("trace_up", "trace_down"):
             value = getattr(self, name)
             if value is not None:
@@ -373,6 +379,7 @@ def _short(value: Any) -> str:
 
 BURST_READINGS = ("autocorrelation", "persistence")
 CONFLICT_MODES = ("element", "message")
+TRACE_STARTS = ("zero", "random")
 JITTER_DISTS = ("normal", "pareto", "paretonormal", "uniform")
 #: Loss probabilities of the Gilbert-Elliott states behind ``--loss P --burst B`` (SPEC.md §3).
 GE_GOOD_LOSS = 0.02
@@ -405,7 +412,8 @@ _DEFAULTS = {f.name: f.default for f in fields(ChannelSettings)}
 #: Fields added after the first results were published: left out of ``to_dict`` while off.
 _OMITTED_AT_DEFAULT = ("burst_reading", "gemodel", "loss_state", "conflict_mode", "jitter_ms",
                        "jitter_dist", "jitter_corr", "reorder", "duplicate", "ber",
-                       "rate_bps", "queue_bytes", "trace_up", "trace_down", "schedule")
+                       "rate_bps", "queue_bytes", "trace_up", "trace_down", "trace_start",
+                       "schedule")
 
 
 @dataclass(frozen=True)

@@ -150,4 +150,25 @@ def test_queue_and_trace_settings():
     s = ChannelSettings(trace_up=tuple(range(1, 101)), rate_bps=1e6)
     assert ChannelSettings.from_dict(s.to_dict()) == s
     assert "trace_up=100op/100ms" in s.label()
-    assert np.isinf(queue.capacities([ChannelSettings()], COORD, 3)).all()
+    assert np.isinf(queue.capacities([ChannelSettings()], COORD, 3, [42])).all()
+
+
+def test_random_trace_start_offsets_each_link_and_episode(tmp_path):
+    stamps = [*range(1, 1000, 7), 1000]         # 1000 ms period (the last stamp)
+    ts = trace.parse_trace(write_trace(tmp_path / "t", stamps))
+    # an offset o means the episode starts o ms into the repeating trace
+    full = trace.opportunities_per_step(ts, 75, 40.0)              # 3 s: three periods
+    for o in (0, 120, 999):
+        shifted = trace.opportunities_per_step(ts, 25, 40.0, o)
+        when = np.array([s + p for p in (0, 1000, 2000) for s in stamps])
+        want = np.bincount(((when[when >= o] - o) // 40)[(when[when >= o] - o) < 1000],
+                           minlength=25)
+        assert shifted.tolist() == want.tolist()
+    assert full.sum() == 3 * len(stamps)
+    s = ChannelSettings(trace_down=ts, trace_start="random")
+    caps = queue.capacities([s] * 3, COORD, 25, [42, 43, 42])
+    assert not np.array_equal(caps[0, 0], caps[0, 1])               # links differ
+    assert not np.array_equal(caps[0], caps[1])                      # episodes differ
+    np.testing.assert_array_equal(caps[0], caps[2])                  # same seed, same start
+    with pytest.raises(SettingsError, match="--trace-start needs --trace-up or --trace-down"):
+        ChannelSettings(trace_start="random")

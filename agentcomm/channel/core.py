@@ -142,7 +142,7 @@ class Channel:
         # A rate-limited link (channel/queue.py): a copy may wait until the episode ends.
         self._queue_on = any(queue.uses_queue(s) for s in settings)
         if self._queue_on:
-            self._capacity = queue.capacities(settings, topology, T)
+            self._capacity = queue.capacities(settings, topology, T, self.seeds)
             self._backlog = np.zeros((e, L))
             self._queue_limit = np.array([np.inf if s.queue_bytes is None else
                                           8.0 * s.queue_bytes for s in settings])

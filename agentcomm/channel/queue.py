@@ -13,7 +13,8 @@ extra steps, the smallest ``k`` with ``cap[t] + ... + cap[t + k] >= backlog + bi
 own bits``.  Capacity not used in a step is lost (an empty queue cannot bank it), as on
 ``mm-link``.  Every copy put on the wire enters the queue, including copies the link then loses
 or corrupts (loss happens on the link, after the queue; a copy lost in transit still used its
-capacity, as with the bit budget).  Nothing here is random.
+capacity, as with the bit budget).  Nothing here is random but a trace's start under
+``trace_start="random"``.
 """
 
 from __future__ import annotations
@@ -22,42 +23,62 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from agentcomm.channel import rules
 from agentcomm.channel.trace import OPPORTUNITY_BYTES, opportunities_per_step
 from agentcomm.core import Topology
+from agentcomm.draws import integers, purpose
 from agentcomm.settings import ChannelSettings
 from agentcomm.wire import COORDINATOR
+
+P_TRACE_START = purpose("trace-start")
 
 
 def uses_queue(s: ChannelSettings) -> bool:
     return s.rate_bps is not None or s.trace_up is not None or s.trace_down is not None
 
 
-def link_capacity(s: ChannelSettings, topology: Topology, n_steps: int) -> np.ndarray:
+def link_capacity(s: ChannelSettings, topology: Topology, n_steps: int, seed: int = 0
+                  ) -> np.ndarray:
     """Bits each link can carry in each step, (L, T): the trace of the link's direction (links
     sent by the coordinator go *down* to an agent, links sent by an agent go *up*), else the
-    constant rate, else unlimited (inf)."""
+    constant rate, else unlimited (inf).
+
+    A trace starts at its beginning, as ``mm-link`` does (``trace_start="zero"``), or, with
+    ``"random"``, at a seeded offset per (episode, link), so links and episodes see different
+    stretches of one trace (agents in different places) while a run stays reproducible.
+    """
     n_links = topology.n_links
     cap = np.full((n_links, n_steps), np.inf)
     if s.rate_bps is not None:
         cap[:] = s.rate_bps * s.step_ms / 1000.0
     down = np.asarray(topology.link_sender) == COORDINATOR
+    links = rules.link_key(topology.link_sender, topology.link_receiver)
     for trace, rows in ((s.trace_down, down), (s.trace_up, ~down)):
-        if trace is not None and rows.any():
+        if trace is None or not rows.any():
+            continue
+        if s.trace_start == "random":
+            offsets = integers(int(trace[-1]), np.uint64(seed), P_TRACE_START, links)
+            for li in np.flatnonzero(rows):
+                per_step = opportunities_per_step(trace, n_steps, s.step_ms,
+                                                  int(offsets[li]))
+                cap[li] = per_step * OPPORTUNITY_BYTES * 8
+        else:
             per_step = opportunities_per_step(trace, n_steps, s.step_ms) * OPPORTUNITY_BYTES * 8
             cap[rows] = per_step[None, :]
     return cap
 
 
-def capacities(settings: Sequence[ChannelSettings], topology: Topology, n_steps: int
-               ) -> np.ndarray:
+def capacities(settings: Sequence[ChannelSettings], topology: Topology, n_steps: int,
+               seeds: Sequence[int] | np.ndarray) -> np.ndarray:
     """(E, L, T) capacity in bits, inf where an episode has no rate limit."""
-    cache: dict[ChannelSettings, np.ndarray] = {}
+    cache: dict[tuple[ChannelSettings, int], np.ndarray] = {}
     out = np.empty((len(settings), topology.n_links, n_steps))
     for e, s in enumerate(settings):
-        if s not in cache:
-            cache[s] = link_capacity(s, topology, n_steps) if uses_queue(s) else np.full(
-                (topology.n_links, n_steps), np.inf)
-        out[e] = cache[s]
+        key = (s, int(seeds[e]) if s.trace_start == "random" else 0)
+        if key not in cache:
+            cache[key] = link_capacity(s, topology, n_steps, key[1]) if uses_queue(s) else (
+                np.full((topology.n_links, n_steps), np.inf))
+        out[e] = cache[key]
     return out
 
 

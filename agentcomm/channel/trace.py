@@ -48,13 +48,16 @@ def parse_trace(text: str, name: str = "trace") -> tuple[int, ...]:
     return tuple(out)
 
 
-def opportunities_per_step(timestamps, n_steps: int, step_ms: float) -> np.ndarray:
-    """Delivery opportunities in each step window [t * step_ms, (t + 1) * step_ms), (T,)."""
+def opportunities_per_step(timestamps, n_steps: int, step_ms: float, offset_ms: int = 0
+                           ) -> np.ndarray:
+    """Delivery opportunities in each step window [t * step_ms, (t + 1) * step_ms), (T,),
+    with the episode starting ``offset_ms`` into the (repeating) trace."""
     ts = np.asarray(timestamps, dtype=np.int64)
     period = int(ts[-1])
-    horizon = n_steps * step_ms
+    horizon = n_steps * step_ms + offset_ms
     repeats = int(horizon // period) + 1
     when = (ts[None, :] + period * np.arange(repeats, dtype=np.int64)[:, None]).reshape(-1)
+    when = when[when >= offset_ms] - offset_ms
     step = np.floor(when / step_ms).astype(np.int64)
     step = step[step < n_steps]
     return np.bincount(step, minlength=n_steps)[:n_steps]

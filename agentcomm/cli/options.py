@@ -87,6 +87,9 @@ TraceUp = Annotated[Path | None, _o(
 TraceDown = Annotated[Path | None, _o(
     "--trace-down", panel=LINK_PANEL, help="Mahimahi trace for the links the coordinator "
     "sends on (down to the agents)")]
+TraceStart = Annotated[str, _o(
+    "--trace-start", panel=LINK_PANEL, help="zero: every link replays the trace from its "
+    "start (mm-link); random: a seeded offset per episode and link")]
 Schedule = Annotated[Path | None, _o(
     "--schedule", panel=LINK_PANEL, help="TOML (or YAML) file of channel changes over step "
     "ranges or seconds: outages, ramps (docs/channel-models.md)")]
@@ -152,6 +155,7 @@ CHANNEL_FLAGS: tuple[tuple[str, Any, Any], ...] = (
     ("reorder", Reorder, 0.0), ("duplicate", Duplicate, 0.0), ("ber", Ber, 0.0),
     ("rate_bps", RateBps, None), ("queue_bytes", QueueBytes, None),
     ("trace_up", TraceUp, None), ("trace_down", TraceDown, None),
+    ("trace_start", TraceStart, "zero"),
     ("schedule", Schedule, None),
 )
 
