@@ -164,7 +164,7 @@ def test_random_trace_start_offsets_each_link_and_episode(tmp_path):
         want = np.bincount(((when[when >= o] - o) // 40)[(when[when >= o] - o) < 1000],
                            minlength=25)
         assert shifted.tolist() == want.tolist()
-    assert full.sum() == 3 * len(stamps)
+    assert full.sum() == 3 * len(stamps) - 1     # the third period's last one is at 3000 ms
     s = ChannelSettings(trace_down=ts, trace_start="random")
     caps = queue.capacities([s] * 3, COORD, 25, [42, 43, 42])
     assert not np.array_equal(caps[0, 0], caps[0, 1])               # links differ
