@@ -116,10 +116,28 @@ def build_groups(rec: Recording, method: str | None = None,
                 skipped[eid] = str(exc)
                 continue
             g = groups[key] = Group(task, meth, rec_name, [], [], [])
+        ch = ChannelSettings.from_dict(st["channel"])
+        unsupported = _not_replayable(ch)
+        if unsupported:
+            # The log's decisions replace loss and delay only; these models decide more
+            # (queueing, second instances, flipped bits, changes), so a replay would differ.
+            skipped[eid] = (f"replaying a run with {unsupported} is not supported yet "
+                            "(docs/channel-models.md)")
+            continue
         g.episodes.append(eid)
         g.seeds.append(int(st["seed"]))
-        g.settings.append(ChannelSettings.from_dict(st["channel"]))
+        g.settings.append(ch)
     return list(groups.values()), skipped
+
+
+def _not_replayable(ch: ChannelSettings) -> str:
+    """The channel models of ``ch`` that a replay from the log cannot reproduce, as flags."""
+    names = [flag for flag, on in (("--rate-bps", ch.rate_bps is not None),
+                                   ("--trace-up", ch.trace_up is not None),
+                                   ("--trace-down", ch.trace_down is not None),
+                                   ("--duplicate", ch.duplicate > 0), ("--ber", ch.ber > 0),
+                                   ("--schedule", ch.schedule is not None)) if on]
+    return ", ".join(names)
 
 
 def run_group(g: Group, rec: Recording, *, trace: bool = False) -> BatchResult:
