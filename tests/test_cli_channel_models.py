@@ -89,3 +89,10 @@ def test_help_groups_the_flags_by_model():
         assert pos[1] < text.index("--gemodel") < pos[2]
         assert pos[2] < text.index("--jitter-ms") < pos[3]
         assert pos[4] < text.index("--trace-up")
+
+
+@pytest.mark.parametrize("flag", [["--duplicate", "0.1"], ["--ber", "1e-4"]])
+def test_realtime_refuses_models_its_per_copy_path_lacks(flag):
+    r = invoke(["up", "--task", "nav", "--clock", "realtime", *flag, "--no-record"])
+    assert r.exit_code == 2
+    assert "not supported with --clock realtime yet" in flat(r.output)

@@ -69,9 +69,14 @@ def _check_run(run: str) -> str:
         fail(str(exc))
 
 
-def _check_clock(clock: str) -> None:
+def _check_clock(clock: str, channel: ChannelSettings | None = None) -> None:
     if clock not in ("lockstep", "realtime"):
         fail(f"--clock {clock!r}: choose lockstep or realtime")
+    if clock == "realtime" and channel is not None and (channel.duplicate or channel.ber):
+        # The realtime proxy hands copies one by one (Channel.release), which does not yet
+        # deliver second instances or flip payload bits: refuse rather than ignore them.
+        fail("--duplicate and --ber are not supported with --clock realtime yet; use "
+             "--clock lockstep (docs/channel-models.md)")
 
 
 def _bench_settings(task, method, channel, episodes, seed, agents, param, sweep=None):
@@ -138,7 +143,7 @@ def up(
     from agentcomm.roles.supervisor import UpOptions, run_up
     from agentcomm.transport.keys import ROLES, new_run_id
 
-    _check_clock(clock)
+    _check_clock(clock, channel)
     wanted = tuple(r.strip() for r in roles.split(",") if r.strip())
     bad = [r for r in wanted if r not in ROLES]
     if bad or not wanted:
@@ -200,7 +205,7 @@ def env(
     _zenoh_config(zenoh_config)
     from agentcomm.roles import environment
 
-    _check_clock(clock)
+    _check_clock(clock, channel)
     if plan is not None:
         options = json.loads(plan)
     else:
