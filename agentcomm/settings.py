@@ -70,6 +70,7 @@ class ChannelSettings:
     trace_up: tuple[int, ...] | None = None
     trace_down: tuple[int, ...] | None = None
     trace_start: str = "zero"
+    link_share: str = "link"
     schedule: tuple[ScheduleChange, ...] | None = None
 
     def __post_init__(self) -> None:
@@ -127,6 +128,13 @@ class ChannelSettings:
         if self.trace_start not in TRACE_STARTS:
             raise SettingsError(f"--trace-start {self.trace_start!r} is unknown: choose "
                                 f"{' or '.join(TRACE_STARTS)}")
+        if self.link_share not in LINK_SHARES:
+            raise SettingsError(f"--link-share {self.link_share!r} is unknown: choose "
+                                f"{' or '.join(LINK_SHARES)}")
+        if self.link_share != "link" and self.rate_bps is None and self.trace_up is None and (
+                self.trace_down is None):
+            raise SettingsError("--link-share shares a rate-limited link: it needs --rate-bps "
+                                "or --trace-up/--trace-down")
         if self.trace_start != "zero" and self.trace_up is None and self.trace_down is None:
             raise SettingsError("--trace-start needs --trace-up or --trace-down")
         for name in ("trace_up", "trace_down"):
@@ -380,6 +388,7 @@ def _short(value: Any) -> str:
 BURST_READINGS = ("autocorrelation", "persistence")
 CONFLICT_MODES = ("element", "message")
 TRACE_STARTS = ("zero", "random")
+LINK_SHARES = ("link", "sender")
 JITTER_DISTS = ("normal", "pareto", "paretonormal", "uniform")
 #: Loss probabilities of the Gilbert-Elliott states behind ``--loss P --burst B`` (SPEC.md §3).
 GE_GOOD_LOSS = 0.02
@@ -413,7 +422,7 @@ _DEFAULTS = {f.name: f.default for f in fields(ChannelSettings)}
 _OMITTED_AT_DEFAULT = ("burst_reading", "gemodel", "loss_state", "conflict_mode", "jitter_ms",
                        "jitter_dist", "jitter_corr", "reorder", "duplicate", "ber",
                        "rate_bps", "queue_bytes", "trace_up", "trace_down", "trace_start",
-                       "schedule")
+                       "link_share", "schedule")
 
 
 @dataclass(frozen=True)

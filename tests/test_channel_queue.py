@@ -172,3 +172,24 @@ def test_random_trace_start_offsets_each_link_and_episode(tmp_path):
     np.testing.assert_array_equal(caps[0], caps[2])                  # same seed, same start
     with pytest.raises(SettingsError, match="--trace-start needs --trace-up or --trace-down"):
         ChannelSettings(trace_start="random")
+
+
+def test_links_of_a_sender_share_one_queue_and_capacity():
+    rate = FULL / 0.040                                # one copy per step
+    _, own, _ = run(ChannelSettings(rate_bps=rate), steps=6)
+    assert all((tx.arrival[0, :, 0] == t).all() for t, tx in enumerate(own))
+    _, shared, _ = run(ChannelSettings(rate_bps=rate, link_share="sender"), steps=6)
+    for t, tx in enumerate(shared):
+        # the coordinator's 4 links share it: the copy for link l of step t is the
+        # (4t + l + 1)-th, served at the end of step 4t + l, i.e. 3t + l steps late (the
+        # episode's end, 6, means never)
+        assert tx.arrival[0, :, 0].tolist() == [min(4 * t + li, 6) for li in range(4)], t
+    # all-to-all with 3 agents: each sender's 2 links share its queue, senders do not
+    _, a2a, _ = run(ChannelSettings(rate_bps=rate, link_share="sender"), topo=A2A, steps=3)
+    senders = np.asarray(A2A.link_sender)
+    for t, tx in enumerate(a2a):
+        for s in np.unique(senders):
+            mine = np.flatnonzero(senders == s)
+            assert tx.arrival[0, mine, 0].tolist() == [min(2 * t + k, 3) for k in range(len(mine))]
+    with pytest.raises(SettingsError, match="--link-share .* needs --rate-bps"):
+        ChannelSettings(link_share="sender")

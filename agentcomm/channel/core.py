@@ -146,6 +146,7 @@ class Channel:
             self._backlog = np.zeros((e, L))
             self._queue_limit = np.array([np.inf if s.queue_bytes is None else
                                           8.0 * s.queue_bytes for s in settings])
+            self._queue_of = queue.queue_of_links(settings, topology)
             self.max_delay += T
         if self.dup_arrival is not None and self._dup_delay.size:
             self.max_delay = max(self.max_delay, int(self._dup_delay.max()))
@@ -236,7 +237,8 @@ class Channel:
             entered = sent & ~((kept == 0) & (n > 0))
             sizes = 8 * wire_sizes(np.where(entered, kept, 0), np.where(entered, bits, 0))
             acc, extra, self._backlog = queue.enqueue(self._backlog, self._capacity[:, :, t:],
-                                                      sizes, entered, self._queue_limit)
+                                                      sizes, entered, self._queue_limit,
+                                                      self._queue_of)
             reason = np.where(entered & ~acc, rules.DROP_QUEUE, reason)
         if self._ber_on:  # bit errors on the wire message: a header hit is a rejection
             reason = self._bit_errors_at_send(t, reason, kept, bits)

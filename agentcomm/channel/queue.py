@@ -4,7 +4,8 @@ The real-network counterpart to D3's truncation (both stay): instead of cutting 
 link carries ``capacity[t]`` bits in step ``t`` (a constant ``--rate-bps`` or a Mahimahi trace,
 channel/trace.py) and the copies that do not fit wait in a FIFO queue, so their delay grows.
 A copy is dropped (reason ``queue``) when the bits already waiting plus its own exceed the
-queue limit (``--queue-bytes``; unlimited when absent).
+queue limit (``--queue-bytes``; unlimited when absent).  Every link has its own queue, or with
+``--link-share sender`` all links of one sender share one (one radio for all its messages).
 
 The queue is a fluid FIFO in step units.  Copies enter at their send step in copy order, with
 their wire size (header and body, :func:`agentcomm.wire.wire_sizes`).  Copy ``c`` leaves when
@@ -82,28 +83,57 @@ def capacities(settings: Sequence[ChannelSettings], topology: Topology, n_steps:
     return out
 
 
-def enqueue(backlog: np.ndarray, cap_ahead: np.ndarray, sizes: np.ndarray, entered: np.ndarray,
-            limit_bits: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One step of every link's queue.
+def queue_of_links(settings: Sequence[ChannelSettings], topology: Topology) -> np.ndarray:
+    """(E, L): the queue each link's copies join, named by a link index.  ``link_share="link"``
+    gives every link its own; ``"sender"`` makes all links of one sender share the queue (and
+    the capacity) of its first link, as one radio or uplink carrying all its messages."""
+    n_links = topology.n_links
+    own = np.arange(n_links)
+    senders = np.asarray(topology.link_sender)
+    first = np.array([int(np.flatnonzero(senders == senders[li])[0]) for li in range(n_links)],
+                     dtype=np.int64)
+    return np.stack([first if s.link_share == "sender" else own for s in settings]) if len(
+        settings) else np.zeros((0, n_links), np.int64)
 
-    ``backlog`` (E, L) bits waiting at the start of the step; ``cap_ahead`` (E, L, W) capacity
+
+def enqueue(backlog: np.ndarray, cap_ahead: np.ndarray, sizes: np.ndarray, entered: np.ndarray,
+            limit_bits: np.ndarray, queue_of: np.ndarray | None = None
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One step of every queue.
+
+    ``backlog`` (E, Q) bits waiting at the start of the step; ``cap_ahead`` (E, Q, W) capacity
     of this step and the ones after it; ``sizes`` and ``entered`` (E, L, C) the copies put on
-    the link in copy order; ``limit_bits`` (E,) the queue limit (inf: none).  Returns
-    (accepted (E, L, C), extra steps of waiting (E, L, C) -- W or more means not before the
-    window ends, and the backlog at the start of the next step (E, L)).
+    the links, in copy order; ``limit_bits`` (E,) the queue limit (inf: none); ``queue_of``
+    (E, L) the queue of each link (None: link l uses queue l).  A shared queue takes its links'
+    copies in link order, each link's in copy order.  Returns (accepted (E, L, C), extra steps
+    of waiting (E, L, C) -- W or more means not before the window ends -- and the backlog at the
+    start of the next step (E, Q)).
     """
     sizes = np.where(entered, sizes, 0).astype(np.float64)
-    n_copies = sizes.shape[-1]
+    e, n_links, n_copies = sizes.shape
     accepted = np.zeros(sizes.shape, dtype=bool)
     ahead = backlog.astype(np.float64).copy()
     limit = np.asarray(limit_bits, dtype=np.float64)[:, None]
     depart = np.zeros(sizes.shape, dtype=np.float64)
-    for c in range(n_copies):
-        ok = entered[..., c] & (ahead + sizes[..., c] <= limit)
-        ahead = ahead + np.where(ok, sizes[..., c], 0.0)
-        accepted[..., c] = ok
-        depart[..., c] = ahead
-    served = np.cumsum(cap_ahead, axis=-1)                         # (E, L, W)
+    if queue_of is None or (queue_of == np.arange(n_links)[None, :]).all():
+        for c in range(n_copies):                  # every link its own queue: vectorised
+            ok = entered[..., c] & (ahead + sizes[..., c] <= limit)
+            ahead = ahead + np.where(ok, sizes[..., c], 0.0)
+            accepted[..., c] = ok
+            depart[..., c] = ahead
+        cap_link = cap_ahead
+    else:
+        rows = np.arange(e)
+        for li in range(n_links):                  # shared queues: in link order
+            q = queue_of[:, li]
+            for c in range(n_copies):
+                cur = ahead[rows, q]
+                ok = entered[:, li, c] & (cur + sizes[:, li, c] <= limit[:, 0])
+                ahead[rows, q] = cur + np.where(ok, sizes[:, li, c], 0.0)
+                accepted[:, li, c] = ok
+                depart[:, li, c] = ahead[rows, q]
+        cap_link = np.take_along_axis(cap_ahead, queue_of[:, :, None], axis=1)
+    served = np.cumsum(cap_link, axis=-1)                          # (E, L, W)
     extra = (served[:, :, None, :] < depart[..., None]).sum(axis=-1)
     extra = np.where(accepted, extra, 0)
     first = cap_ahead[..., 0] if cap_ahead.shape[-1] else np.zeros_like(ahead)

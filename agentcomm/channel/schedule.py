@@ -192,3 +192,4 @@ def _share_state(segments: list[Channel], e: int, topology: Topology, n_steps: i
             s._queue_on = True
             s._capacity = np.full((e, n_links, n_steps), np.inf)
             s._queue_limit = np.full(e, np.inf)
+            s._queue_of = np.broadcast_to(np.arange(n_links), (e, n_links))

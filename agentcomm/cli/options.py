@@ -90,6 +90,9 @@ TraceDown = Annotated[Path | None, _o(
 TraceStart = Annotated[str, _o(
     "--trace-start", panel=LINK_PANEL, help="zero: every link replays the trace from its "
     "start (mm-link); random: a seeded offset per episode and link")]
+LinkShare = Annotated[str, _o(
+    "--link-share", panel=LINK_PANEL, help="link: every link its own rate/trace and queue; "
+    "sender: all links of a sender share one (one radio or uplink)")]
 Schedule = Annotated[Path | None, _o(
     "--schedule", panel=LINK_PANEL, help="TOML (or YAML) file of channel changes over step "
     "ranges or seconds: outages, ramps (docs/channel-models.md)")]
@@ -155,7 +158,7 @@ CHANNEL_FLAGS: tuple[tuple[str, Any, Any], ...] = (
     ("reorder", Reorder, 0.0), ("duplicate", Duplicate, 0.0), ("ber", Ber, 0.0),
     ("rate_bps", RateBps, None), ("queue_bytes", QueueBytes, None),
     ("trace_up", TraceUp, None), ("trace_down", TraceDown, None),
-    ("trace_start", TraceStart, "zero"),
+    ("trace_start", TraceStart, "zero"), ("link_share", LinkShare, "link"),
     ("schedule", Schedule, None),
 )
 

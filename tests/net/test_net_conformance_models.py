@@ -63,5 +63,6 @@ def test_queue_trace_schedule_and_persistence(tmp_path, no_orphans) -> None:
     sched.write_text("[[change]]\nfrom = 5\nto = 15\nlatency_ms = [0, 200]\n\n"
                      "[[change]]\nfrom = 30\nto = 34\nloss = 1.0\n")
     _conform({"loss": 0.4, "burst": 0.9, "burst_reading": "persistence", "rate_bps": 3e5,
-              "queue_bytes": 8000, "trace_down": down, "schedule": sched},
+              "queue_bytes": 8000, "trace_down": down, "trace_start": "random",
+              "link_share": "sender", "schedule": sched},
              tasks=("nav", "search"))
