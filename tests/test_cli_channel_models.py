@@ -96,3 +96,14 @@ def test_realtime_refuses_models_its_per_copy_path_lacks(flag):
     r = invoke(["up", "--task", "nav", "--clock", "realtime", *flag, "--no-record"])
     assert r.exit_code == 2
     assert "not supported with --clock realtime yet" in flat(r.output)
+
+
+def test_a_trace_no_link_uses_is_warned_about(tmp_path):
+    up = tmp_path / "cell.up"
+    up.write_text("5\n10\n")
+    r = invoke([*SMALL, "--trace-up", str(up)])
+    assert r.exit_code == 0
+    assert "warning: --trace-up limits the links agents send on, and nav has none" in flat(
+        r.stderr)
+    r = invoke([*SMALL[:2], "cp", *SMALL[3:], "--trace-up", str(up)])
+    assert r.exit_code == 0 and "warning" not in r.stderr

@@ -9,6 +9,7 @@ from collections import defaultdict
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from agentcomm.bench.conditions import ALL_DIMENSIONS, ALL_METHODS, ALL_TASKS, BenchSettings, expand
@@ -56,6 +57,8 @@ def bench(
             check_output_dir(out_dir, settings, force)
     except (SettingsError, ValueError, TypeError, FileExistsError) as exc:
         fail(str(exc))
+    for warning in opt.unused_traces(settings.channel, settings.tasks, settings.n_agents):
+        err.print(f"[yellow]warning:[/] {escape(warning)}")
     results = run_with_progress(settings, quiet=as_json)
     if out_dir is not None:
         for p in write_results(results, out_dir, force=force):

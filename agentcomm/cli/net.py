@@ -10,6 +10,7 @@ import sys
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 
 from agentcomm.cli import options as opt
 from agentcomm.cli.bench import print_summary
@@ -156,6 +157,8 @@ def up(
         settings = _bench_settings(task, method, channel, episodes, seed, agents, param, sweep)
     except (SettingsError, ValueError, TypeError) as exc:
         fail(str(exc))
+    for warning in opt.unused_traces(settings.channel, settings.tasks, settings.n_agents):
+        err.print(f"[yellow]warning:[/] {escape(warning)}")
     given = ["method"] if method else []
     if not channel.is_clean():
         given.append("channel")

@@ -163,6 +163,24 @@ CHANNEL_FLAGS: tuple[tuple[str, Any, Any], ...] = (
 )
 
 
+def unused_traces(channel: ChannelSettings, tasks: tuple[str, ...], n_agents: int) -> list[str]:
+    """Warnings for a trace that no link of a task uses (``--trace-up`` on NAV, whose only
+    sender is the coordinator): the run is valid, but probably not what the user meant."""
+    from agentcomm.tasks import make_task
+    from agentcomm.wire import COORDINATOR
+
+    out = []
+    for name in tasks:
+        senders = set(make_task(name, n_agents=n_agents).topology.link_sender)
+        if channel.trace_up is not None and senders <= {COORDINATOR}:
+            out.append(f"--trace-up limits the links agents send on, and {name} has none (its "
+                       "coordinator sends): use --trace-down for the coordinator's links")
+        if channel.trace_down is not None and COORDINATOR not in senders:
+            out.append(f"--trace-down limits the coordinator's links, and {name} has none "
+                       "(agents send to each other): use --trace-up")
+    return out
+
+
 def with_channel(fn: Callable[..., Any]) -> Callable[..., Any]:
     """Give a typer command every channel flag in place of its ``channel`` parameter.
 
