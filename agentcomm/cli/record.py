@@ -103,13 +103,19 @@ def info(path: File, as_json: Json = False) -> None:
     out.print(t)
 
     t = Table(title="links (copies; delay in steps)")
-    for c in ("link", "sent", "delivered", "stale", "loss", "bandwidth", "budget", "truncated",
-              "superseded", "corrupted", "delay p50", "p90", "p99", "max"):
+    # Drops of the optional channel models (docs/channel-models.md) get a column only when a
+    # link has some, so the usual table keeps its width.
+    extra = [(r, title) for r, title in (("queue", "queue"), ("corrupt", "bit errors"))
+             if any(s.get(f"dropped_{r}", 0) for s in doc["links"].values())]
+    for c in ("link", "sent", "delivered", "stale", "loss", "bandwidth", "budget",
+              *(title for _, title in extra), "truncated", "superseded", "corrupted",
+              "delay p50", "p90", "p99", "max"):
         t.add_column(c, justify="left" if c == "link" else "right")
     for name, s in doc["links"].items():
         d = s["delay_steps"]
         t.add_row(name, str(s["sent"]), str(s["delivered"]), str(s["stale"]),
                   str(s["dropped_loss"]), str(s["dropped_bandwidth"]), str(s["dropped_budget"]),
+                  *(str(s[f"dropped_{r}"]) for r, _ in extra),
                   str(s["truncated"]), str(s["discarded"]), str(s["corrupted"]),
                   *(f"{d[k]:g}" if d else "" for k in ("p50", "p90", "p99", "max")))
     out.print(t)

@@ -34,3 +34,23 @@ def test_models_the_log_cannot_replay_are_skipped_with_the_reason(tmp_path, chan
     assert not result.outcomes
     assert all(f"replaying a run with {flag} is not supported yet" in why
                for why in result.skipped.values()) and len(result.skipped) == 2
+
+
+def test_info_counts_queue_and_bit_error_drops(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from agentcomm.cli import app
+    path = record(tmp_path / "r.mcap", "nav", "full",
+                  C(rate_bps=2e5, queue_bytes=4000, ber=2e-5), episodes=2)
+    res = CliRunner().invoke(app, ["info", str(path), "--json"])
+    assert res.exit_code == 0, res.output
+    links = json.loads(res.stdout)["links"]
+    assert sum(s["dropped_queue"] for s in links.values()) > 0
+    assert sum(s["dropped_corrupt"] for s in links.values()) > 0
+    for s in links.values():
+        assert s["sent"] == s["in_flight"] + sum(s[f"dropped_{r}"] for r in (
+            "loss", "bandwidth", "budget", "queue", "corrupt"))
+    res = CliRunner().invoke(app, ["info", str(path)])
+    assert res.exit_code == 0 and "queue" in res.output and "bit" in res.output
