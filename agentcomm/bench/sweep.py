@@ -185,7 +185,9 @@ def summarize_records(records: list[EpisodeRecord]) -> list[SummaryRecord]:
         p0 = clean.get((task, method, imp) if level is not None else (task, method, "clean"))
         out.append(SummaryRecord(
             task=task, method=method, impairment=imp, level=level, severity=rs[0].severity,
-            condition=cond, n=s.n, mean=s.mean, std=s.std, ci95=s.ci95,
+            # One episode estimates no spread: NaN (written as nan, shown as n/a), never 0.
+            condition=cond, n=s.n, mean=s.mean, std=s.std if s.n > 1 else math.nan,
+            ci95=s.ci95 if s.n > 1 else math.nan,
             npd=npd(p0, s.mean) if p0 is not None else math.nan,
             messages_per_step=float(np.mean([r.messages_per_step for r in rs])),
             payload_bits_per_step=float(np.mean([r.payload_bits_per_step for r in rs])),

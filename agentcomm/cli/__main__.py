@@ -1,5 +1,5 @@
 """``python -m agentcomm.cli``: the same as the ``agentcomm`` console script."""
 
-from agentcomm.cli.main import main
+from agentcomm.cli.entry import main
 
 main()

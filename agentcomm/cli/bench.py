@@ -1,4 +1,8 @@
-"""``agentcomm bench``: the benchmark in process, and the summary table every run prints."""
+"""``agentcomm bench``: the benchmark in process, and the summary every run prints.
+
+The summary is what a first run shows: the table, then a few plain lines saying what the
+numbers are, what the impairment did to each method, and what to run next.
+"""
 
 from __future__ import annotations
 
@@ -6,70 +10,107 @@ import json
 import math
 import sys
 from collections import defaultdict
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
-from agentcomm.bench.conditions import ALL_DIMENSIONS, ALL_METHODS, ALL_TASKS, BenchSettings, expand
-from agentcomm.bench.results import check_output_dir, json_document, write_results
+from agentcomm.bench.conditions import BenchSettings
+from agentcomm.bench.results import (
+    OutputExistsError,
+    check_output_dir,
+    json_document,
+    write_results,
+)
 from agentcomm.bench.sweep import BenchResults, run_bench
 from agentcomm.cli import options as opt
 from agentcomm.cli.output import err, fail, out, progress_bar
+from agentcomm.methods import MethodRaised
 from agentcomm.metrics import aurc
+from agentcomm.paths import OutputPathError
+from agentcomm.paths import check_output_dir as check_writable_dir
 from agentcomm.settings import DIMENSIONS, SettingsError
 
+#: What ``performance`` is, per task (the first line under every table).
+MEASURES = {"nav": "% of waypoints reached", "search": "% of targets found",
+            "cp": "F1 of the team's map, %"}
 
-def bench(
-    task: Annotated[list[str] | None, typer.Option(
-        "--task", help="cp | nav | search | all (repeatable)")] = None,
-    method: Annotated[list[str] | None, typer.Option(
-        "--method", help="no-comm | full | compressed | event | resilient | all | "
-                         "package.module:Class (repeatable)")] = None,
-    sweep: Annotated[list[str] | None, typer.Option(
-        "--sweep", help="latency | loss | bandwidth | async | stale | conflict | all "
-                        "(repeatable): 11 severities each")] = None,
-    latency_ms: opt.LatencyMs = 0.0, loss: opt.Loss = 0.0, burst: opt.Burst = None,
-    bandwidth: opt.Bandwidth = 0.0, budget: opt.Budget = None, async_steps: opt.AsyncSteps = 0,
-    stale_steps: opt.StaleSteps = 0, conflict: opt.Conflict = 0.0, step_ms: opt.StepMs = 40.0,
-    episodes: opt.Episodes = 30, seed: opt.Seed = 42, agents: opt.Agents = 4,
-    param: opt.Params = None, out_dir: opt.Out = None, as_json: opt.Json = False,
-    force: Annotated[bool, typer.Option(
-        "--force", help="overwrite --out even if it holds a run with other settings")] = False,
-) -> None:
-    """Run the benchmark in process: tasks x methods x conditions x episodes."""
+
+@contextmanager
+def method_errors(debug: bool) -> Iterator[None]:
+    """A user's method that raises is one line, ``method X raised in encode: ...`` (exit 2);
+    the traceback only with ``--debug``."""
     try:
-        settings = BenchSettings(
-            tasks=expand(task or ["all"], ALL_TASKS, "task"),
-            methods=expand(method or ["all"], ALL_METHODS, "method", allow_custom=True),
-            sweep=expand(sweep or [], ALL_DIMENSIONS, "sweep dimension"),
-            channel=opt.channel_settings(
-                latency_ms=latency_ms, loss=loss, burst=burst, bandwidth=bandwidth,
-                budget=budget, async_steps=async_steps, stale_steps=stale_steps,
-                conflict=conflict, step_ms=step_ms),
-            episodes=episodes, seed=seed, n_agents=agents,
-            method_params=opt.method_params(param))
-        # Build every method once up front so a bad name or parameter fails before any work.
-        from agentcomm.methods import make_method
-        for m in settings.methods:
-            make_method(m, **settings.method_params.get(m, {}))
-        unknown = set(settings.method_params) - set(settings.methods)
-        if unknown:
-            raise SettingsError(f"--param names method(s) {sorted(unknown)} that are not run")
-        if out_dir is not None:
-            check_output_dir(out_dir, settings, force)
-    except (SettingsError, ValueError, TypeError, FileExistsError) as exc:
-        fail(str(exc))
-    results = run_with_progress(settings, quiet=as_json)
+        yield
+    except MethodRaised as exc:
+        if debug:
+            err.print_exception(show_locals=False)
+        fail(str(exc) + ("" if debug else " (--debug shows the traceback)"))
+
+
+def settings_or_fail(what: opt.RunFlags, channel: opt.ChannelFlags,
+                     debug: bool = False) -> BenchSettings:
+    """:func:`~agentcomm.cli.options.bench_settings`, or a one-line error and exit 2."""
+    with method_errors(debug):
+        try:
+            return opt.bench_settings(what, channel)
+        except (SettingsError, ValueError, TypeError) as exc:
+            fail(str(exc))
+
+
+@opt.flags(run=opt.BENCH_DEFAULTS, channel=True)
+def bench(
+    what: opt.RunFlags, channel: opt.ChannelFlags,
+    out_dir: opt.Out = None, as_json: opt.Json = False,
+    force: Annotated[bool, typer.Option(
+        "--force", help="overwrite --out even if it holds a run with other settings",
+        rich_help_panel=opt.OUTPUT_PANEL)] = False,
+    debug: opt.Debug = False,
+) -> None:
+    """Run the benchmark in process: tasks x methods x conditions x episodes (seconds)."""
+    settings = settings_or_fail(what, channel, debug)
     if out_dir is not None:
-        for p in write_results(results, out_dir, force=force):
-            err.print(f"wrote {p}")
+        try:
+            check_writable_dir(out_dir, "--out")
+            check_output_dir(out_dir, settings, force)
+        except (OutputPathError, OutputExistsError) as exc:
+            fail(str(exc))
+    with method_errors(debug):
+        results = run_with_progress(settings, quiet=as_json)
+    written = _write(results, out_dir, force) if out_dir is not None else []
     if as_json:
         sys.stdout.write(json.dumps(json_document(results)) + "\n")
-        return
-    print_summary(results)
-    err.print(f"{len(results.episodes)} episodes in {results.seconds:.2f} s "
-              f"({results.episodes_per_second:,.0f} episodes/s)")
+    else:
+        print_summary(results)
+        explain(results, next_step=_next_bench(out_dir if written else None))
+        err.print(f"{len(results.episodes)} episodes in {results.seconds:.2f} s "
+                  f"({results.episodes_per_second:,.0f} episodes/s)")
+    for p in written:
+        err.print(f"wrote {p}")
+    if out_dir is not None and not written:
+        fail(f"could not write the result files to {out_dir} (see above); the results are "
+             "printed above, nothing else was saved", 1)
+
+
+def _write(results: BenchResults, out_dir: Path, force: bool) -> list[Path]:
+    """Write the result files; a failure here (disk full, directory removed meanwhile) is
+    reported, and the caller still prints the results."""
+    try:
+        return write_results(results, out_dir, force=force)
+    except OSError as exc:
+        err.print(f"[bold red]error:[/] {escape(f'writing {out_dir}: {exc}')}")
+        return []
+
+
+def _next_bench(out_dir: Path | None) -> str:
+    if out_dir is not None:
+        return f"agentcomm report {out_dir}   (tables and figures of these results)"
+    return ("add --out results/NAME to keep the result files, then "
+            "agentcomm report results/NAME")
 
 
 def run_with_progress(settings: BenchSettings, quiet: bool = False) -> BenchResults:
@@ -77,14 +118,17 @@ def run_with_progress(settings: BenchSettings, quiet: bool = False) -> BenchResu
     total = len(settings.tasks) * len(settings.methods) * n_cond * settings.episodes
     with progress_bar(total, "episodes", quiet) as bar:
         job = bar.add_task("bench", total=total)
-        scale = {"v": 1.0}
 
         def tick(n: int, label: str) -> None:
-            bar.update(job, advance=n * scale["v"], description=label)
+            bar.update(job, advance=n, description=label)
 
         results = run_bench(settings, progress=tick)
         bar.update(job, completed=total)
     return results
+
+
+def _num(v: float, fmt: str = ".1f") -> str:
+    return "n/a" if math.isnan(v) else format(v, fmt)
 
 
 def print_summary(results: BenchResults, title: str = "agentcomm bench") -> None:
@@ -96,7 +140,7 @@ def print_summary(results: BenchResults, title: str = "agentcomm bench") -> None
                   "payload bits/step", "wire bytes/step"):
             t.add_column(c, justify="right" if c not in ("task", "method", "condition") else "left")
         for s in results.summary:
-            t.add_row(s.task, s.method, s.condition, f"{s.mean:.1f}", f"{s.ci95:.1f}",
+            t.add_row(s.task, s.method, s.condition, f"{s.mean:.1f}", _num(s.ci95),
                       "" if math.isnan(s.npd) else f"{s.npd:.1f}", f"{s.messages_per_step:.1f}",
                       f"{s.payload_bits_per_step:,.0f}", f"{s.wire_bytes_per_step:,.0f}")
         out.print(t)
@@ -119,6 +163,46 @@ def print_summary(results: BenchResults, title: str = "agentcomm bench") -> None
                   "" if math.isnan(rows[-1].npd) else f"{rows[-1].npd:.1f}",
                   "" if math.isnan(area) else f"{area:.1f}")
     out.print(t)
+
+
+def story(results: BenchResults) -> list[str]:
+    """One line per task and impaired condition: what the impairment did to each method."""
+    lines = []
+    rows: dict[tuple[str, str], list] = defaultdict(list)
+    for s in results.summary:
+        if s.impairment != "clean":
+            rows[(s.task, s.condition)].append(s)
+    for (task, cond), ss in rows.items():
+        parts = [f"{s.method}, which sends nothing, {s.mean:.1f}" if s.messages_per_step == 0
+                 else f"{s.method} keeps {s.mean:.1f}"
+                 + ("" if math.isnan(s.npd) else f" (NPD {s.npd:.0f} %)") for s in ss]
+        lines.append(f"{task} under {cond}: " + "; ".join(parts))
+    return lines
+
+
+def explain(results: BenchResults, next_step: str, recording: str | None = None) -> None:
+    """The plain lines under the table: what the numbers are, NPD, the recording, what next."""
+    s = results.settings
+    measures = "; ".join(f"{t}: {MEASURES.get(t, 'performance')}" for t in s.tasks)
+    n = s.episodes
+    ci = ("±ci95 is the half-width of its 95 % confidence interval" if n > 1
+          else "a confidence interval needs at least 2 episodes (n/a here)")
+    lines = [f"mean = {measures}; averaged over {n} episode{'s' if n != 1 else ''} "
+             f"(seeds {s.seed}..{s.seed + n - 1}); {ci}."]
+    if s.sweep:
+        lines.append("P(0) / P(max) = mean clean / at the dimension's worst severity; "
+                     "NPD = how much of the clean score was lost, (P(0) - P) / P(0); "
+                     "AURC = area under the robustness curve, % of the clean area.")
+    else:
+        lines.append("NPD = how much of the clean score was lost under the impairment, "
+                     "(clean - impaired) / clean.")
+        lines += story(results)
+    if recording:
+        lines.append(f"recording: {recording} (every copy sent, dropped and delivered)")
+    lines.append(f"next: {next_step}")
+    for line in lines:
+        out.print(escape(line), highlight=False, soft_wrap=True)
+    out.file.flush()  # before anything goes to stderr: the two streams often share a terminal
 
 
 def register(app: typer.Typer) -> None:

@@ -6,18 +6,34 @@ place, so there is no import cycle and no command appears by the side effect of 
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import typer
 
+from agentcomm import __version__
 from agentcomm.cli import bench, net, record, report
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
-                  help="AgentComm-Bench: cooperative agents under communication impairments.")
+app = typer.Typer(
+    add_completion=True, no_args_is_help=True, pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+    help="AgentComm-Bench: cooperative agents under communication impairments.")
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"agentcomm {__version__}")
+        raise typer.Exit()
 
 
 @app.callback()
-def root() -> None:
+def root(
+    version: Annotated[bool, typer.Option(
+        "--version", "-V", callback=_version, is_eager=True,
+        help="print the version and exit")] = False,
+) -> None:
     """AgentComm-Bench: cooperative agents under communication impairments, in process
-    (``bench``) or as Zenoh processes (``up``)."""
+    (``bench``) or as Zenoh processes (``up``).  Start with
+    ``agentcomm up --task search --loss 0.8``; docs/ has the rest."""
 
 
 for group in (bench, net, record, report):
@@ -25,4 +41,5 @@ for group in (bench, net, record, report):
 
 
 def main() -> None:
-    app()
+    from agentcomm.cli.entry import main as entry
+    entry()

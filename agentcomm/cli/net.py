@@ -10,37 +10,42 @@ import sys
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 
 from agentcomm.cli import options as opt
-from agentcomm.cli.bench import print_summary
+from agentcomm.cli.bench import explain, print_summary, settings_or_fail
 from agentcomm.cli.output import err, fail, progress_bar
+from agentcomm.paths import OutputPathError, check_output_file
 from agentcomm.settings import SettingsError
 
 Connect = Annotated[list[str] | None, typer.Option(
-    "--connect", help="Zenoh endpoint to connect to, e.g. tcp/hostA:7447 (repeatable)")]
+    "--connect", help="Zenoh endpoint to connect to, e.g. tcp/hostA:7447 (repeatable)",
+    rich_help_panel=opt.NETWORK_PANEL)]
 Listen = Annotated[list[str] | None, typer.Option(
-    "--listen", help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")]
+    "--listen", help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
+    rich_help_panel=opt.NETWORK_PANEL)]
 Run = Annotated[str, typer.Option(
-    "--run", help="run id: roles of one run must share it (a Zenoh key chunk)")]
+    "--run", help="run id: roles of one run must share it (a Zenoh key chunk)",
+    rich_help_panel=opt.NETWORK_PANEL)]
 Timeout = Annotated[float, typer.Option(
-    "--timeout", help="longest wait for any one thing (a role, a step's actions), seconds")]
+    "--timeout", help="longest wait for any one thing (a role, a step's actions), seconds",
+    rich_help_panel=opt.NETWORK_PANEL)]
 ParentPid = Annotated[int | None, typer.Option("--parent-pid", hidden=True)]
 Multicast = Annotated[bool, typer.Option(
-    "--multicast/--no-multicast", help="Zenoh multicast scouting (off: explicit endpoints)")]
+    "--multicast/--no-multicast", help="Zenoh multicast scouting (off: explicit endpoints)",
+    rich_help_panel=opt.NETWORK_PANEL)]
 Concurrency = Annotated[int, typer.Option(
-    "--concurrency", help="episodes in flight at once (results identical to sequential)")]
-Clock = Annotated[str, typer.Option("--clock", help="lockstep | realtime")]
-TaskOpt = Annotated[list[str] | None, typer.Option("--task", help="cp | nav | search | all")]
-MethodOpt = Annotated[list[str] | None, typer.Option(
-    "--method", help="no-comm | full | compressed | event | resilient | package.module:Class")]
-EpisodesUp = Annotated[int, typer.Option("--episodes", help="episodes per condition")]
-SweepOpt = Annotated[list[str] | None, typer.Option(
-    "--sweep", help="latency | loss | bandwidth | async | stale | conflict | all (repeatable):"
-                    " 11 severities each, as in bench")]
+    "--concurrency", help="episodes in flight at once (results identical to sequential)",
+    rich_help_panel=opt.RUN_PANEL)]
+Clock = Annotated[str, typer.Option(
+    "--clock", help="lockstep (results equal bench) | realtime (steps of --step-ms)",
+    rich_help_panel=opt.RUN_PANEL)]
+#: 16 episodes in flight: the README's first command (180 episodes) in ~15 s on 2 cores.
+CONCURRENCY = 16
 ZenohConfig = Annotated[str | None, typer.Option(
     "--zenoh-config", envvar="AGENTCOMM_ZENOH_CONFIG",
     help="Zenoh config file (JSON5: TLS, auth, access control) merged under agentcomm's "
-         "settings; docs/security.md")]
+         "settings; docs/security.md", rich_help_panel=opt.NETWORK_PANEL)]
 
 
 def _zenoh_config(path) -> None:
@@ -74,33 +79,6 @@ def _check_clock(clock: str) -> None:
         fail(f"--clock {clock!r}: choose lockstep or realtime")
 
 
-def _bench_settings(task, method, channel, episodes, seed, agents, param, sweep=None):
-    from agentcomm.bench.conditions import (
-        ALL_DIMENSIONS,
-        ALL_METHODS,
-        ALL_TASKS,
-        BenchSettings,
-        expand,
-    )
-    from agentcomm.methods import make_method
-    settings = BenchSettings(
-        tasks=expand(task or ["nav"], ALL_TASKS, "task"),
-        methods=expand(method or ["full"], ALL_METHODS, "method", allow_custom=True),
-        sweep=expand(sweep or [], ALL_DIMENSIONS, "sweep dimension"),
-        channel=channel, episodes=episodes, seed=seed, n_agents=agents,
-        method_params=opt.method_params(param))
-    for m in settings.methods:
-        make_method(m, **settings.method_params.get(m, {}))
-    return settings
-
-
-def _channel(latency_ms, loss, burst, bandwidth, budget, async_steps, stale_steps, conflict,
-             step_ms):
-    return opt.channel_settings(latency_ms=latency_ms, loss=loss, burst=burst,
-                                bandwidth=bandwidth, budget=budget, async_steps=async_steps,
-                                stale_steps=stale_steps, conflict=conflict, step_ms=step_ms)
-
-
 def _role_config(role, ident, run, listen, connect, parent_pid, timeout, multicast,
                  claims=None, options=None):
     from agentcomm.transport.runtime import RoleConfig
@@ -119,29 +97,33 @@ def _exit(code: int) -> None:
 # ---------------------------------------------------------------------------------------------
 
 
+@opt.flags(run=opt.UP_DEFAULTS, channel=True)
 def up(
-    task: TaskOpt = None, method: MethodOpt = None, sweep: SweepOpt = None,
-    latency_ms: opt.LatencyMs = 0.0, loss: opt.Loss = 0.0, burst: opt.Burst = None,
-    bandwidth: opt.Bandwidth = 0.0, budget: opt.Budget = None, async_steps: opt.AsyncSteps = 0,
-    stale_steps: opt.StaleSteps = 0, conflict: opt.Conflict = 0.0, step_ms: opt.StepMs = 40.0,
-    episodes: EpisodesUp = 1, seed: opt.Seed = 42, agents: opt.Agents = 4,
-    param: opt.Params = None, as_json: opt.Json = False,
-    concurrency: Concurrency = 1, clock: Clock = "lockstep",
+    what: opt.RunFlags, channel: opt.ChannelFlags,
+    concurrency: Concurrency = CONCURRENCY, clock: Clock = "lockstep",
     run: Annotated[str | None, typer.Option(
-        "--run", help="run id (default: a fresh random one)")] = None,
+        "--run", help="run id (default: a fresh random one)",
+        rich_help_panel=opt.NETWORK_PANEL)] = None,
     listen: Listen = None, connect: Connect = None,
     roles: Annotated[str, typer.Option(
-        "--roles", help="roles started here, comma-separated: env,coordinator,agent,proxy")]
-    = "env,coordinator,agent,proxy",
+        "--roles", help="roles started here, comma-separated: env,coordinator,agent,proxy",
+        rich_help_panel=opt.NETWORK_PANEL)] = "env,coordinator,agent,proxy",
     timeout: Timeout = 30.0,
-    record: Annotated[str | None, typer.Option(
-        "--record", help="proxy records the run to this MCAP file (default runs/<run>.mcap)")]
-    = None,
-    no_record: Annotated[bool, typer.Option(
-        "--no-record", help="do not record the run")] = False,
     zenoh_config: ZenohConfig = None,
+    as_json: opt.Json = False,
+    record: Annotated[str | None, typer.Option(
+        "--record", help="the proxy records the run to this MCAP file",
+        show_default="runs/RUN.mcap", rich_help_panel=opt.OUTPUT_PANEL)] = None,
+    no_record: Annotated[bool, typer.Option(
+        "--no-record", help="do not record the run", rich_help_panel=opt.OUTPUT_PANEL)] = False,
+    debug: opt.Debug = False,
 ) -> None:
-    """Run episodes with every role as its own process over Zenoh (loopback by default)."""
+    """Run episodes with every role as its own process over Zenoh (loopback by default).
+
+    By default 30 episodes per condition, clean and under the impairment
+    given, for FullComm against ResilientComm and the no-communication
+    floor; recorded to runs/RUN.mcap.
+    """
     _zenoh_config(zenoh_config)
     from agentcomm.roles.supervisor import UpOptions, run_up
     from agentcomm.transport.keys import ROLES, new_run_id
@@ -155,20 +137,21 @@ def up(
         fail(f"--concurrency {concurrency} must be at least 1")
     if timeout <= 0:
         fail(f"--timeout {timeout} must be positive")
-    try:
-        channel = _channel(latency_ms, loss, burst, bandwidth, budget, async_steps,
-                           stale_steps, conflict, step_ms)
-        settings = _bench_settings(task, method, channel, episodes, seed, agents, param, sweep)
-    except (SettingsError, ValueError, TypeError) as exc:
-        fail(str(exc))
-    given = ["method"] if method else []
-    if not channel.is_clean():
+    _endpoints(listen, connect)  # a bad endpoint is a one-line error here, not in the run
+    settings = settings_or_fail(what, channel, debug)
+    given = ["method"] if "method" in what.given else []
+    if not settings.channel.is_clean():
         given.append("channel")
     run = _check_run(run or new_run_id())
     if no_record:
         record = None
     elif record is None and "proxy" in wanted:
         record = f"runs/{run}.mcap"  # agentcomm.record.default_path
+    if record is not None:
+        try:
+            check_output_file(record, "--record")
+        except OutputPathError as exc:
+            fail(str(exc))
     opts = UpOptions(settings=settings, run=run, roles=wanted,
                      listen=tuple(listen or ()), connect=tuple(connect or ()),
                      concurrency=concurrency, clock=clock, timeout=timeout,
@@ -177,9 +160,15 @@ def up(
     total = len(plan_episodes(settings))
     with progress_bar(total, "episodes", quiet=as_json) as bar:
         job = bar.add_task(f"up {opts.run}", total=total)
-        outcome = run_up(opts, progress=lambda n, tot: bar.update(job, completed=n, total=tot))
+        try:
+            outcome = run_up(opts, progress=lambda n, tot: bar.update(job, completed=n,
+                                                                        total=tot))
+        except KeyboardInterrupt:  # before the run's own signal handling is in place
+            fail("interrupted", 130)
     if outcome.code != 0:
-        err.print(f"[bold red]error:[/] {outcome.message}")
+        err.print(f"[bold red]error:[/] {escape(outcome.message)}")
+        if outcome.logdir is not None:
+            err.print(f"the roles' logs are kept in {outcome.logdir}")
         _exit(outcome.code)
     results = outcome.results
     if as_json:
@@ -187,25 +176,30 @@ def up(
         sys.stdout.write(json.dumps(json_document(results, processes=outcome.processes)) + "\n")
         _exit(0)
     print_summary(results, title="agentcomm up")
+    if record is not None:
+        nxt = f"agentcomm analyze {record}   (failure modes, tagged per episode)"
+    else:
+        nxt = "agentcomm up ... without --no-record, then agentcomm analyze runs/RUN.mcap"
+    explain(results, next_step=nxt, recording=record)
     err.print(f"{len(results.episodes)} episodes through {len(outcome.processes)} processes "
               f"in {results.seconds:.2f} s (run {opts.run})")
 
 
+@opt.flags(run=opt.UP_DEFAULTS, channel=True)
 def env(
-    task: TaskOpt = None, method: MethodOpt = None, sweep: SweepOpt = None,
-    latency_ms: opt.LatencyMs = 0.0, loss: opt.Loss = 0.0, burst: opt.Burst = None,
-    bandwidth: opt.Bandwidth = 0.0, budget: opt.Budget = None, async_steps: opt.AsyncSteps = 0,
-    stale_steps: opt.StaleSteps = 0, conflict: opt.Conflict = 0.0, step_ms: opt.StepMs = 40.0,
-    episodes: EpisodesUp = 1, seed: opt.Seed = 42, agents: opt.Agents = 4,
-    param: opt.Params = None, as_json: opt.Json = False,
-    concurrency: Concurrency = 1, clock: Clock = "lockstep",
+    what: opt.RunFlags, channel: opt.ChannelFlags,
+    concurrency: Concurrency = CONCURRENCY, clock: Clock = "lockstep",
     run: Run = "default", listen: Listen = None, connect: Connect = None,
     timeout: Timeout = 30.0, multicast: Multicast = False, parent_pid: ParentPid = None,
     zenoh_config: ZenohConfig = None,
     plan: Annotated[str | None, typer.Option("--plan", hidden=True)] = None,
-    quiet: Annotated[bool, typer.Option("--quiet", help="print no result table")] = False,
+    as_json: opt.Json = False,
+    quiet: Annotated[bool, typer.Option(
+        "--quiet", help="print no result table", rich_help_panel=opt.OUTPUT_PANEL)] = False,
     keep_roles: Annotated[bool, typer.Option(
-        "--keep-roles", help="do not tell the other roles to exit at the end")] = False,
+        "--keep-roles", help="do not tell the other roles to exit at the end",
+        rich_help_panel=opt.NETWORK_PANEL)] = False,
+    debug: opt.Debug = False,
 ) -> None:
     """The environment role: drives the episodes (world, step clock, scoring)."""
     _zenoh_config(zenoh_config)
@@ -215,13 +209,9 @@ def env(
     if plan is not None:
         options = json.loads(plan)
     else:
-        try:
-            channel = _channel(latency_ms, loss, burst, bandwidth, budget, async_steps,
-                               stale_steps, conflict, step_ms)
-            settings = _bench_settings(task, method, channel, episodes, seed, agents, param, sweep)
-        except (SettingsError, ValueError, TypeError) as exc:
-            fail(str(exc))
-        given = (["method"] if method else []) + ([] if channel.is_clean() else ["channel"])
+        settings = settings_or_fail(what, channel, debug)
+        given = (["method"] if "method" in what.given else []) + (
+            [] if settings.channel.is_clean() else ["channel"])
         options = {"plan": settings.to_dict(), "concurrency": concurrency, "clock": clock,
                    "given": given}
     options["stop_roles"] = not keep_roles
@@ -304,15 +294,15 @@ def agent(
     _exit(_run_role(node.run(config, ident)))
 
 
+@opt.flags(channel=True)
 def proxy(
-    latency_ms: opt.LatencyMs = 0.0, loss: opt.Loss = 0.0, burst: opt.Burst = None,
-    bandwidth: opt.Bandwidth = 0.0, budget: opt.Budget = None, async_steps: opt.AsyncSteps = 0,
-    stale_steps: opt.StaleSteps = 0, conflict: opt.Conflict = 0.0, step_ms: opt.StepMs = 40.0,
+    channel: opt.ChannelFlags,
     run: Run = "default", listen: Listen = None, connect: Connect = None,
     timeout: Timeout = 30.0, multicast: Multicast = False, parent_pid: ParentPid = None,
     zenoh_config: ZenohConfig = None,
     record: Annotated[str | None, typer.Option(
-        "--record", help="record to this MCAP file (agentcomm.record)")] = None,
+        "--record", help="record to this MCAP file (agentcomm.record)",
+        rich_help_panel=opt.OUTPUT_PANEL)] = None,
     observer: Annotated[str | None, typer.Option(
         "--observer", help="package.module:factory returning a ProxyObserver")] = None,
 ) -> None:
@@ -321,12 +311,13 @@ def proxy(
     from agentcomm.protocol.hooks import load_observer
     from agentcomm.roles import proxy as proxy_mod
     try:
-        channel = _channel(latency_ms, loss, burst, bandwidth, budget, async_steps,
-                           stale_steps, conflict, step_ms)
+        settings = channel.settings()
+        if record is not None:
+            check_output_file(record, "--record")
         obs = load_observer(observer, record, run)
-    except (SettingsError, ValueError, TypeError) as exc:
+    except (SettingsError, ValueError, TypeError, OutputPathError) as exc:
         fail(str(exc))
-    claims = {} if channel.is_clean() else {"channel": channel.to_dict()}
+    claims = {} if settings.is_clean() else {"channel": settings.to_dict()}
     config = _role_config("proxy", "proxy", run, listen, connect, parent_pid, timeout,
                           multicast, claims=claims)
     _exit(_run_role(proxy_mod.run(config, obs)))
@@ -370,6 +361,7 @@ def register(app: typer.Typer) -> None:
 
 def single(command) -> typer.Typer:
     """A one-command app, for ``python -m <role package>``."""
-    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False,
+                      context_settings={"help_option_names": ["-h", "--help"]})
     app.command()(command)
     return app

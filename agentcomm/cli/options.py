@@ -1,47 +1,251 @@
-"""Command-line options shared by the commands that run episodes (``bench``, ``up``, roles).
+"""The options shared by every command that runs episodes, declared once, and the one function
+that turns them into validated settings.
 
-Declared once as ``Annotated`` aliases so every command spells, documents and validates an
-impairment the same way; :func:`channel_settings` turns them into a validated
-:class:`~agentcomm.settings.ChannelSettings`.
+* :class:`ChannelFlags` holds the channel flags (the AgentComm-Bench dimensions and their
+  variants), :class:`RunFlags` what is run (tasks, methods, sweep, episodes, seed, agents,
+  method parameters).  Each field carries its typer option in its metadata, so a flag is
+  spelled, documented and grouped in one place.
+* :func:`flags` expands such groups into a command's signature: the command takes one
+  ``channel: ChannelFlags`` (and/or ``what: RunFlags``) parameter, typer sees the flags.
+* :func:`bench_settings` turns the groups into a validated
+  :class:`~agentcomm.bench.conditions.BenchSettings` (``bench``, ``up``, ``env`` and the
+  Python API all use it); :meth:`ChannelFlags.settings` does the same for the channel alone.
+
+Adding a flag: add a field with :func:`option` to the right group (its name is the
+:class:`~agentcomm.settings.ChannelSettings` field for a channel flag); every command that
+takes the group gets it, in the panel given.
 """
 
 from __future__ import annotations
 
+import functools
+import inspect
+from collections.abc import Callable
+from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, TypeVar
 
 import typer
 
+from agentcomm.bench.conditions import (
+    ALL_DIMENSIONS,
+    ALL_METHODS,
+    ALL_TASKS,
+    BenchSettings,
+    expand,
+)
 from agentcomm.settings import STEP_MS, ChannelSettings, SettingsError
 
-LatencyMs = Annotated[float, typer.Option("--latency-ms", help="D1 latency in ms (0-500 swept)")]
-Loss = Annotated[float, typer.Option("--loss", help="D2 loss as a fraction: 0.8 = 80 %")]
-Burst = Annotated[float | None, typer.Option(
-    "--burst", help="Gilbert-Elliott burstiness b in [0, 0.99]; absent = Bernoulli loss")]
-Bandwidth = Annotated[float, typer.Option(
-    "--bandwidth", help="D3 bandwidth collapse: fraction of the 12 800-bit capacity removed")]
-Budget = Annotated[float | None, typer.Option(
-    "--budget", help="bit budget per link and step, in multiples of 12 800 (replaces --bandwidth)")]
-AsyncSteps = Annotated[int, typer.Option("--async-steps", help="D4 extra delay, uniform 0..N")]
-StaleSteps = Annotated[int, typer.Option("--stale-steps", help="D5 refresh every N+1 steps")]
-Conflict = Annotated[float, typer.Option("--conflict", help="D6 fraction of elements replaced")]
-StepMs = Annotated[float, typer.Option("--step-ms", help="duration of one decision step in ms")]
-Episodes = Annotated[int, typer.Option("--episodes", help="episodes per condition")]
-Seed = Annotated[int, typer.Option("--seed", help="episode e uses seed SEED + e")]
-Agents = Annotated[int, typer.Option("--agents", help="number of agents")]
-Json = Annotated[bool, typer.Option("--json", help="print one JSON document on stdout, only")]
-Out = Annotated[Path | None, typer.Option("--out", help="directory for the result files")]
+#: Help panels (``rich_help_panel``): the benchmark's dimensions, what is run, what is written.
+DIMENSIONS_PANEL = "AgentComm-Bench dimensions"
+RUN_PANEL = "run"
+OUTPUT_PANEL = "output"
+NETWORK_PANEL = "network"
+
+TASK_CHOICES = " | ".join((*ALL_TASKS, "all"))
+METHOD_CHOICES = " | ".join((*ALL_METHODS, "all", "package.module:Class"))
+SWEEP_CHOICES = " | ".join((*ALL_DIMENSIONS, "all"))
+
+
+def option(default: Any, *decls: str, help: str, typ: Any = None,
+           panel: str = DIMENSIONS_PANEL, **kw: Any) -> Any:
+    """A dataclass field that is also a typer option: ``typ`` is the type typer parses (the
+    field's own annotation when omitted, e.g. ``list[str]`` for a tuple field)."""
+    info = typer.Option(*decls, help=help, rich_help_panel=panel, **kw)
+    return field(default=default, metadata={"option": info, "type": typ})
+
+
+# --- the groups ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ChannelFlags:
+    """The channel flags; field names are :class:`ChannelSettings` field names."""
+
+    latency_ms: float = option(0.0, "--latency-ms", typ=float,
+                               help="D1 latency in ms (0-500 swept); ceil(ms / step) steps")
+    loss: float = option(0.0, "--loss", typ=float,
+                         help="D2 packet loss as a fraction: 0.8 = 80 %")
+    burst: float | None = option(
+        None, "--burst", typ=float | None,
+        help="Gilbert-Elliott burstiness b in [0, 0.99] of the --loss (needs --loss); "
+             "absent = Bernoulli loss")
+    bandwidth: float = option(
+        0.0, "--bandwidth", typ=float,
+        help="D3 bandwidth collapse: fraction of the 12 800-bit capacity removed")
+    budget: float | None = option(
+        None, "--budget", typ=float | None,
+        help="bit budget per link and step, in multiples of 12 800 (replaces --bandwidth)")
+    async_steps: int = option(0, "--async-steps", typ=int,
+                              help="D4 asynchrony: extra delay uniform in 0..N steps")
+    stale_steps: int = option(0, "--stale-steps", typ=int,
+                              help="D5 stale memory: refresh every N+1 steps")
+    conflict: float = option(0.0, "--conflict", typ=float,
+                             help="D6 conflicting evidence: fraction of elements replaced")
+    step_ms: float = option(STEP_MS, "--step-ms", typ=float,
+                            help="duration of one decision step in ms")
+
+    def settings(self, sweep: tuple[str, ...] = ()) -> ChannelSettings:
+        """The validated channel (raises :class:`SettingsError` naming the flag and fix);
+        ``sweep`` names the swept dimensions (a swept loss gives ``--burst`` its loss)."""
+        channel = ChannelSettings(**{f.name: getattr(self, f.name) for f in fields(self)})
+        if self.burst is not None and self.loss == 0.0 and "loss" not in sweep:
+            raise SettingsError(f"--burst {self.burst} shapes the loss of --loss, which is 0: "
+                                "give --loss too (e.g. --loss 0.3 --burst 0.5)")
+        return channel
+
+
+@dataclass(frozen=True)
+class RunDefaults:
+    """What runs when ``--task`` / ``--method`` are not given (differs per command: ``up``
+    runs processes, so it runs less by default than ``bench``)."""
+
+    tasks: tuple[str, ...]
+    methods: tuple[str, ...]
+
+
+#: ``bench`` runs in process (thousands of episodes per second): everything by default.
+BENCH_DEFAULTS = RunDefaults(tasks=("all",), methods=("all",))
+#: ``up`` and ``env`` run every role as a process (~0.05 s per episode on 2 cores): one task,
+#: and the method against ResilientComm and the no-communication floor (docs/decisions.md).
+UP_DEFAULTS = RunDefaults(tasks=("nav",), methods=("full", "resilient", "no-comm"))
+
+
+@dataclass(frozen=True)
+class RunFlags:
+    """What is run: tasks x methods x conditions x episodes, and the method parameters.
+
+    The defaults are ``bench``'s; a command gives its own :class:`RunDefaults` to
+    :func:`flags`.  ``given`` names the flags set on the command line (the networked roles
+    need to know whether the user insisted on a method)."""
+
+    task: tuple[str, ...] = option(
+        BENCH_DEFAULTS.tasks, "--task", typ=list[str], panel=RUN_PANEL,
+        help=f"{TASK_CHOICES} (repeatable)")
+    method: tuple[str, ...] = option(
+        BENCH_DEFAULTS.methods, "--method", typ=list[str], panel=RUN_PANEL,
+        help=f"{METHOD_CHOICES} (repeatable)")
+    sweep: tuple[str, ...] = option(
+        (), "--sweep", typ=list[str] | None, panel=RUN_PANEL,
+        help=f"{SWEEP_CHOICES} (repeatable): 11 severities each, instead of one condition")
+    episodes: int = option(30, "--episodes", typ=int, panel=RUN_PANEL,
+                           help="episodes per condition (a 95 % CI needs at least 2)")
+    seed: int = option(42, "--seed", typ=int, panel=RUN_PANEL,
+                       help="episode e uses seed SEED + e")
+    agents: int = option(4, "--agents", typ=int, panel=RUN_PANEL, help="number of agents")
+    param: tuple[str, ...] = option(
+        (), "--param", typ=list[str] | None, panel=RUN_PANEL,
+        help="method parameter METHOD.KEY=VALUE, e.g. resilient.lambda=0.5 (repeatable)")
+    given: frozenset[str] = field(default=frozenset(), metadata={"option": None})
+
+
+def bench_settings(what: RunFlags, channel: ChannelFlags) -> BenchSettings:
+    """The one way from flags to a validated :class:`BenchSettings`: names resolved (``all``),
+    ranges checked, every method built once with its parameters (a bad name, parameter or a
+    user method whose ``__init__`` raises fails here, before any work), and ``--param`` only
+    for methods that run."""
+    settings = BenchSettings(
+        tasks=expand(what.task, ALL_TASKS, "task"),
+        methods=expand(what.method, ALL_METHODS, "method", allow_custom=True),
+        sweep=(sweep := expand(what.sweep, ALL_DIMENSIONS, "sweep dimension")),
+        channel=channel.settings(sweep), episodes=what.episodes, seed=what.seed,
+        n_agents=what.agents, method_params=method_params(list(what.param)))
+    unknown = set(settings.method_params) - set(settings.methods)
+    if unknown:
+        raise SettingsError(f"--param names method(s) {', '.join(sorted(unknown))} that are not "
+                            f"run (running: {', '.join(settings.methods)})")
+    from agentcomm.methods import make_method
+    for m in settings.methods:
+        make_method(m, **settings.method_params.get(m, {}))
+    return settings
+
+
+# --- expanding groups into a command's signature ------------------------------------------------
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def _group_params(cls: type, overrides: dict[str, Any]) -> list[inspect.Parameter]:
+    out = []
+    for f in fields(cls):
+        info = f.metadata.get("option")
+        if info is None:
+            continue
+        typ = f.metadata.get("type") or f.type
+        default = overrides.get(f.name, f.default if f.default is not MISSING else None)
+        if isinstance(default, tuple):
+            default = list(default) or None
+        out.append(inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=default,
+                                     annotation=Annotated[typ, info]))
+    return out
+
+
+def _build(cls: type, values: dict[str, Any], extra: dict[str, Any]) -> Any:
+    kw = {}
+    for f in fields(cls):
+        if f.metadata.get("option") is None:
+            continue
+        v = values.pop(f.name)
+        if isinstance(v, list):
+            v = tuple(v)
+        elif v is None and isinstance(f.default, tuple):
+            v = ()
+        kw[f.name] = v
+    return cls(**kw, **extra)
+
+
+def flags(*, channel: bool = False, run: RunDefaults | None = None) -> Callable[[F], F]:
+    """Give a command the channel flags (``channel=True``: it takes ``channel: ChannelFlags``)
+    and/or the run flags (``run=DEFAULTS``: it takes ``what: RunFlags`` whose task and method
+    default to DEFAULTS).  The groups come first in the help, each in its panel."""
+
+    def deco(func: F) -> F:
+        sig = inspect.signature(func, eval_str=True)
+        own = [p for name, p in sig.parameters.items() if name not in ("channel", "what")]
+        added: list[inspect.Parameter] = []
+        if channel:
+            added += _group_params(ChannelFlags, {})
+        if run is not None:
+            added += _group_params(RunFlags, {"task": run.tasks, "method": run.methods})
+        ctx = inspect.Parameter("flags_context", inspect.Parameter.KEYWORD_ONLY,
+                                annotation=typer.Context)
+        clash = {p.name for p in own} & {p.name for p in (*added, ctx)}
+        if clash:
+            raise TypeError(f"{func.__name__}: parameters {sorted(clash)} clash with the flags")
+
+        @functools.wraps(func)
+        def wrapper(**values: Any) -> Any:
+            context = values.pop("flags_context")
+            if run is not None:
+                given = frozenset(
+                    f.name for f in fields(RunFlags) if f.metadata.get("option") is not None
+                    and context.get_parameter_source(f.name).name != "DEFAULT")
+                values["what"] = _build(RunFlags, values, {"given": given})
+            if channel:
+                values["channel"] = _build(ChannelFlags, values, {})
+            return func(**values)
+
+        params = [*added, *(p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in own), ctx]
+        # Typer reads the signature and the (unstripped) annotations of the wrapper.
+        wrapper.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
+        wrapper.__annotations__ = {p.name: p.annotation for p in params}
+        del wrapper.__wrapped__  # type: ignore[attr-defined]
+        return wrapper  # type: ignore[return-value]
+
+    return deco
+
+
+# --- options shared by several commands that are not a group --------------------------------------
+
+Json = Annotated[bool, typer.Option(
+    "--json", help="print one JSON document on stdout, only", rich_help_panel=OUTPUT_PANEL)]
+Out = Annotated[Path | None, typer.Option(
+    "--out", help="directory for the result files (checked before anything runs)",
+    rich_help_panel=OUTPUT_PANEL)]
+Debug = Annotated[bool, typer.Option(
+    "--debug", help="show the full traceback when a method (or anything else) raises",
+    rich_help_panel=OUTPUT_PANEL)]
 Params = Annotated[list[str] | None, typer.Option(
     "--param", help="method parameter METHOD.KEY=VALUE, e.g. resilient.lambda=0.5 (repeatable)")]
-
-
-def channel_settings(*, latency_ms: float = 0.0, loss: float = 0.0, burst: float | None = None,
-                     bandwidth: float = 0.0, budget: float | None = None, async_steps: int = 0,
-                     stale_steps: int = 0, conflict: float = 0.0,
-                     step_ms: float = STEP_MS) -> ChannelSettings:
-    return ChannelSettings(latency_ms=latency_ms, loss=loss, burst=burst, bandwidth=bandwidth,
-                           budget=budget, async_steps=async_steps, stale_steps=stale_steps,
-                           conflict=conflict, step_ms=step_ms)
 
 
 def _value(text: str) -> Any:

@@ -412,7 +412,7 @@ def analyze(
 ) -> None:
     """Tag failure modes (waypoint loss, stale chase, ...) and count them per condition.
 
-    Each tag: episode, agent, first and last step, kind, evidence (SPEC.md section 6). The
+    Each tag: episode, agent, first and last step, kind, evidence (docs/recording.md). The
     tags are written to FILE.tags.mcap as foxglove.Event messages (and with --json).
     """
     from agentcomm.record.analyze import analyze as do_analyze

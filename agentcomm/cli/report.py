@@ -21,7 +21,7 @@ def register(app: typer.Typer) -> None:
 def report(
     directory: Annotated[Path, typer.Argument(help="a `agentcomm bench --out` directory")],
     standard: Annotated[bool, typer.Option(
-        "--standard", help="write only the R1-R5 reporting block (SPEC.md §6)")] = False,
+        "--standard", help="write only the R1-R5 reporting block (docs/report.md)")] = False,
     with_dirs: Annotated[list[Path] | None, typer.Option(
         "--with", help="more bench directories to merge in (e.g. the fixed conditions R2 "
                        "needs); repeatable")] = None,
@@ -157,7 +157,7 @@ def paper(
     html: Annotated[bool, typer.Option(
         "--html", help="also write OUT/report/report.html: one self-contained page")] = False,
 ) -> None:
-    """Run every published experiment (SPEC.md §7) and write one report: OUT/report/report.md."""
+    """Run every published experiment (docs/report.md); one report: OUT/report/report.md."""
     from agentcomm.report.paper import PaperPlan, run_paper
     from agentcomm.settings import SettingsError
 

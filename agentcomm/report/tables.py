@@ -132,7 +132,10 @@ def num(v: float, half: float) -> str:
 
 
 def pm(mean: float, half: float) -> str:
-    """``mean ± half`` with the precision the half-width supports."""
+    """``mean ± half`` with the precision the half-width supports; a CI from one episode is
+    NaN and shown as n/a, never ± 0.0."""
+    if math.isnan(half):
+        return f"{num(mean, half)} ± n/a"
     d = decimals(half)
     return f"{num(mean, half)} ± {half:.{d}f}"
 

@@ -17,6 +17,7 @@ import asyncio
 import contextlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -82,6 +83,7 @@ class UpOutcome:
     message: str = ""
     results: BenchResults | None = None
     processes: list[dict[str, Any]] = field(default_factory=list)
+    logdir: Path | None = None  # the roles' logs, kept only when the run failed
 
 
 def _signal_name(code: int) -> str:
@@ -232,8 +234,8 @@ class Supervisor:
             await asyncio.sleep(0.05)
             if rt.stop.is_set():
                 why = getattr(rt, "interrupted", None) or str(rt.error or "stopped")
-                return UpOutcome(130 if why == "SIGINT" else 1,
-                                 f"interrupted ({why}) {self.where()}")
+                code = 128 + signal.Signals[why] if why in ("SIGINT", "SIGTERM") else 1
+                return UpOutcome(code, f"interrupted ({why}) {self.where()}")
             if self.finished is not None:
                 env = next((c for c in self.children if c.role == "env"), None)
                 if env is None or env.proc.poll() is not None or \
@@ -305,8 +307,17 @@ async def _up(sup: Supervisor) -> UpOutcome:
 
 
 def run_up(opts: UpOptions, progress=None) -> UpOutcome:
+    """Run ``up``; its log directory is removed after a successful run and kept (named in
+    ``UpOutcome.logdir``) after a failure, so nothing is left behind that nobody needs."""
     sup = Supervisor(opts, progress)
     try:
-        return asyncio.run(_up(sup))
+        outcome = asyncio.run(_up(sup))
+    except KeyboardInterrupt:  # SIGINT before the runtime's own handler was installed
+        outcome = UpOutcome(130, f"interrupted (SIGINT) {sup.where()}")
     finally:
         sup.stop_children()
+    if outcome.code == 0:
+        shutil.rmtree(sup.logdir, ignore_errors=True)
+    else:
+        outcome.logdir = sup.logdir
+    return outcome
