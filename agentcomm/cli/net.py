@@ -258,12 +258,26 @@ def _node_claims(method, param):
     return claims
 
 
+NodeTimeout = Annotated[float | None, typer.Option(
+    "--timeout", show_default="30; no limit on the wait for the environment",
+    help="longest wait for any one thing (a step's messages), seconds; given, it also bounds "
+         "the wait for the environment to appear", rich_help_panel=opt.NETWORK_PANEL)]
+
+
+def _node_options(timeout: float | None, parent_pid: int | None) -> dict:
+    """A standalone node (no ``up`` watching it) given --timeout waits that long for the
+    environment; without it, as long as it takes (LAN runs start the environment last)."""
+    if timeout is not None and timeout <= 0:
+        fail(f"--timeout {timeout} must be positive")
+    return {"wait_env": timeout} if timeout is not None and parent_pid is None else {}
+
+
 def coordinator(
     method: Annotated[str | None, typer.Option(
         "--method", help="insist on this method (default: whatever the env runs)")] = None,
     param: opt.Params = None,
     run: Run = "default", listen: Listen = None, connect: Connect = None,
-    timeout: Timeout = 30.0, multicast: Multicast = False, parent_pid: ParentPid = None,
+    timeout: NodeTimeout = None, multicast: Multicast = False, parent_pid: ParentPid = None,
     zenoh_config: ZenohConfig = None,
 ) -> None:
     """The coordinator role (NAV and SEARCH directives)."""
@@ -271,7 +285,8 @@ def coordinator(
     from agentcomm.roles import node
     from agentcomm.wire import COORDINATOR
     config = _role_config("coordinator", "coordinator", run, listen, connect, parent_pid,
-                          timeout, multicast, claims=_node_claims(method, param))
+                          timeout or 30.0, multicast, claims=_node_claims(method, param),
+                          options=_node_options(timeout, parent_pid))
     _exit(_run_role(node.run(config, COORDINATOR)))
 
 
@@ -281,7 +296,7 @@ def agent(
         "--method", help="insist on this method (default: whatever the env runs)")] = None,
     param: opt.Params = None,
     run: Run = "default", listen: Listen = None, connect: Connect = None,
-    timeout: Timeout = 30.0, multicast: Multicast = False, parent_pid: ParentPid = None,
+    timeout: NodeTimeout = None, multicast: Multicast = False, parent_pid: ParentPid = None,
     zenoh_config: ZenohConfig = None,
 ) -> None:
     """One agent role."""
@@ -289,8 +304,9 @@ def agent(
     from agentcomm.roles import node
     if not 0 <= ident < 250:
         fail(f"--id {ident} is out of range: valid range is 0 to 249")
-    config = _role_config("agent", str(ident), run, listen, connect, parent_pid, timeout,
-                          multicast, claims=_node_claims(method, param))
+    config = _role_config("agent", str(ident), run, listen, connect, parent_pid,
+                          timeout or 30.0, multicast, claims=_node_claims(method, param),
+                          options=_node_options(timeout, parent_pid))
     _exit(_run_role(node.run(config, ident)))
 
 

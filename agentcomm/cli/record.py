@@ -16,6 +16,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from agentcomm.cli.output import err, fail, out
+from agentcomm.paths import OutputPathError, check_output_file
 from agentcomm.record import schemas as S
 from agentcomm.record.reader import Recording, RecordingError, ScanStatus, messages
 
@@ -38,6 +39,10 @@ def _load(path: Path, *, wire: bool = False, quiet: bool = False) -> Recording:
         rec = Recording.load(path, wire=wire)
     except RecordingError as exc:
         fail(str(exc))
+    if not (rec.run or {}).get("versions") and not any(
+            t.startswith("/agentcomm/") for t in rec.topic_counts):
+        fail(f"{path} was not recorded by agentcomm (no agentcomm run metadata, no "
+             "/agentcomm/ topics); open it with Foxglove or `mcap info` instead")
     if not quiet:
         _warn_unfinished(path, rec.status)
     if not rec.episodes and not rec.status.messages:
@@ -202,6 +207,8 @@ def inspect(
     """
     if fmt not in ("table", "ndjson"):
         fail(f"--format {fmt!r}: choose table or ndjson")
+    if limit is not None and limit < 1:
+        fail(f"--limit {limit} must be at least 1 (omit it for every row)")
     try:
         links = {S.normalise_link(x) for x in link} if link else None
     except ValueError as exc:
@@ -219,6 +226,7 @@ def inspect(
     rows: list[tuple[str, dict[str, Any]]] = []
     seen_links: set[str] = set()
     cut = False
+    shown = 0
     try:
         for m in messages(path, set(_TOPICS), status=status):
             kind = _TOPICS[m.topic]
@@ -240,7 +248,8 @@ def inspect(
                                  + "\n")
             else:
                 rows.append((kind, o))
-            if limit is not None and len(rows) >= limit:
+            shown += 1
+            if limit is not None and shown >= limit:
                 cut = True
                 break
     except RecordingError as exc:
@@ -324,6 +333,12 @@ def replay(
     params = _params(param)
     if params and method is None:
         fail("--param needs --method (the recorded method runs with its recorded parameters)")
+    if method is not None:  # a bad name or parameter is one error, not one per episode
+        from agentcomm.methods import make_method
+        try:
+            make_method(method, **params)
+        except (ValueError, TypeError) as exc:
+            fail(str(exc))
     rec = _load(path, quiet=as_json)
     try:
         result = do_replay(rec, method, params, episodes=set(episode) if episode else None)
@@ -419,6 +434,12 @@ def analyze(
     from agentcomm.record.analyze import tags_path, write_tags
     from agentcomm.record.replay import ReplayError
 
+    target = None if no_tags_file else (tags_out or tags_path(path))
+    if target is not None:  # before the analysis: a read-only place fails now, not at the end
+        try:
+            check_output_file(target, "tags file (--out)")
+        except OutputPathError as exc:
+            fail(f"{exc}; or pass --no-tags-file")
     rec = _load(path, quiet=as_json)
     try:
         result = do_analyze(rec)
@@ -430,15 +451,20 @@ def analyze(
         err.print("[bold yellow]warning:[/] recorded ground truth differs from the replay at "
                   + ", ".join(result.truth_mismatches[:5])
                   + ": the tags describe the replay, check with `agentcomm replay`")
-    written = None
-    if not no_tags_file:
-        written = write_tags(rec, result, tags_out or tags_path(path))
+    written = write_problem = None
+    if target is not None:
+        try:
+            written = write_tags(rec, result, target)
+        except OSError as exc:  # the tags are still printed below
+            write_problem = f"could not write the tags file {target}: {exc}"
     if as_json:
         doc = {"file": str(path), "tags_file": str(written) if written else None,
                "tags": [t.as_dict() for t in result.tags],
                "frequencies": [{**f.__dict__, "fraction": f.fraction}
                                for f in result.frequencies]}
         sys.stdout.write(json.dumps(doc) + "\n")
+        if write_problem:
+            fail(write_problem, 1)
         return
     t = Table(title=f"failure modes in {path.name}")
     for c in ("task", "method", "condition", "kind", "episodes", "tags", "episodes tagged",
@@ -463,6 +489,8 @@ def analyze(
         out.print(t)
     if written:
         err.print(f"wrote {written} ({len(result.tags)} tags as foxglove.Event)")
+    if write_problem:
+        fail(f"{write_problem}; the results are printed above", 1)
 
 
 # --- recover ------------------------------------------------------------------------------------
@@ -484,6 +512,12 @@ def recover(
     if target.resolve() == path.resolve():
         fail("-o must differ from the input file (the input is read while the output is "
               "written); rename afterwards")
+    if not path.is_file():
+        fail(f"{path} does not exist" if not path.exists() else f"{path} is not a file")
+    try:
+        check_output_file(target, "-o")
+    except OutputPathError as exc:
+        fail(str(exc))
     try:
         res = do_recover(path, target)
     except RecordingError as exc:

@@ -40,6 +40,19 @@ def recover(path: str | Path, output: str | Path | None = None) -> RecoverResult
     schema_ids: dict[int, int] = {}
     channel_ids: dict[int, int] = {}
     n_msg = n_meta = 0
+    try:
+        _copy(src, tmp, status, schema_ids, channel_ids, counts := [0, 0])
+        os.replace(tmp, out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)  # no leftover on any error, even a missing input
+        raise
+    n_msg, n_meta = counts
+    return RecoverResult(src, out, status, n_msg, n_meta)
+
+
+def _copy(src: Path, tmp: Path, status: ScanStatus, schema_ids: dict[int, int],
+          channel_ids: dict[int, int], counts: list[int]) -> None:
+    n_msg = n_meta = 0
     with open(tmp, "wb") as f:
         w = Writer(f, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
         w.start(profile=S.PROFILE, library="agentcomm recover")
@@ -63,5 +76,4 @@ def recover(path: str | Path, output: str | Path | None = None) -> RecoverResult
         w.finish()
         f.flush()
         os.fsync(f.fileno())
-    os.replace(tmp, out)
-    return RecoverResult(src, out, status, n_msg, n_meta)
+    counts[:] = [n_msg, n_meta]

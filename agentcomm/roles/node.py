@@ -216,6 +216,13 @@ async def run(config: RoleConfig, node: int) -> int:
             rt.subscribe(rt.keys.rx(node), n.on_message)
         rt.announce()
         log(config.label, f"up on run {config.run}")
+        wait_env = config.options.get("wait_env")  # standalone with --timeout (agentcomm.cli)
+        if wait_env:
+            env_seen = asyncio.Event()
+            rt.subscribe_liveliness(rt.keys.alive_all, lambda key, _p, deleted: (
+                None if deleted or "/alive/env/" not in key else env_seen.set()))
+            await rt.wait(env_seen, wait_env, f"an environment on run {config.run} (start "
+                                              f"`agentcomm env --run {config.run}`)")
         await rt.stop.wait()
         reject_unstarted(rt, n.early)  # wrong episode ids are rejections too
         if rt.error is not None:
