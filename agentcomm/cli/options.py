@@ -42,6 +42,11 @@ RUN_PANEL = "run"
 OUTPUT_PANEL = "output"
 NETWORK_PANEL = "network"
 
+def _completer(*names: str) -> Callable[[str], list[str]]:
+    """Shell completion of a name option (``agentcomm --install-completion``)."""
+    return lambda incomplete: [n for n in names if n.startswith(incomplete)]
+
+
 TASK_CHOICES = " | ".join((*ALL_TASKS, "all"))
 METHOD_CHOICES = " | ".join((*ALL_METHODS, "all", "package.module:Class"))
 SWEEP_CHOICES = " | ".join((*ALL_DIMENSIONS, "all"))
@@ -120,13 +125,14 @@ class RunFlags:
 
     task: tuple[str, ...] = option(
         BENCH_DEFAULTS.tasks, "--task", typ=list[str], panel=RUN_PANEL,
-        help=f"{TASK_CHOICES} (repeatable)")
+        help=f"{TASK_CHOICES} (repeatable)", autocompletion=_completer(*ALL_TASKS, "all"))
     method: tuple[str, ...] = option(
         BENCH_DEFAULTS.methods, "--method", typ=list[str], panel=RUN_PANEL,
-        help=f"{METHOD_CHOICES} (repeatable)")
+        help=f"{METHOD_CHOICES} (repeatable)", autocompletion=_completer(*ALL_METHODS, "all"))
     sweep: tuple[str, ...] = option(
         (), "--sweep", typ=list[str] | None, panel=RUN_PANEL,
-        help=f"{SWEEP_CHOICES} (repeatable): 11 severities each, instead of one condition")
+        help=f"{SWEEP_CHOICES} (repeatable): 11 severities each, instead of one condition",
+        autocompletion=_completer(*ALL_DIMENSIONS, "all"))
     episodes: int = option(30, "--episodes", typ=int, panel=RUN_PANEL,
                            help="episodes per condition (a 95 % CI needs at least 2)")
     seed: int = option(42, "--seed", typ=int, panel=RUN_PANEL,
