@@ -6,12 +6,15 @@ place, so there is no import cycle and no command appears by the side effect of 
 
 from __future__ import annotations
 
-from typing import Annotated
+import functools
+from collections.abc import Callable
+from typing import Annotated, Any
 
 import typer
 
 from agentcomm import __version__
 from agentcomm.cli import bench, net, record, report
+from agentcomm.cli.output import fail
 
 app = typer.Typer(
     add_completion=True, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -36,8 +39,23 @@ def root(
     ``agentcomm up --task search --loss 0.8``; docs/ has the rest."""
 
 
+def _interruptible(command: Callable[..., Any]) -> Callable[..., Any]:
+    """Ctrl-C anywhere in a command is one line and status 130 (typer would exit silently)."""
+
+    @functools.wraps(command)
+    def run(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return command(*args, **kwargs)
+        except KeyboardInterrupt:
+            fail("interrupted", 130)
+
+    return run
+
+
 for group in (bench, net, record, report):
     group.register(app)
+for _command in app.registered_commands:
+    _command.callback = _interruptible(_command.callback)
 
 
 def main() -> None:

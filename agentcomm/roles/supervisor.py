@@ -247,6 +247,11 @@ class Supervisor:
                     continue
                 if c.role != "env" and self.finished is not None:
                     continue
+                if c.role == "env" and self.finished is None and await self._a_child_failed():
+                    # the env ended because another role failed: that role's error says why
+                    c = next(k for k in self.children
+                             if k.role != "env" and k.proc.poll() not in (None, 0))
+                    code = c.proc.poll()
                 # Give the environment a moment to report where the run stood.
                 env = next((k for k in self.children if k.role == "env"), None)
                 deadline = time.monotonic() + 2.0
@@ -263,9 +268,13 @@ class Supervisor:
                                        if tail else ""))
             if self.env_error is not None:
                 await asyncio.sleep(0.2)
+                if self.finished is None and await self._a_child_failed():
+                    continue
                 return UpOutcome(1, self.env_error)
             if self.lost:
                 await asyncio.sleep(0.3)
+                if self.finished is None and await self._a_child_failed():
+                    continue
                 return UpOutcome(1, f"{self.lost[0]} {self.where()}"
                                  + (f"; the environment reports: {self.env_error}"
                                     if self.env_error else ""))
@@ -275,6 +284,20 @@ class Supervisor:
                 who = "the environment" + ("" if env_local else " (not started here)")
                 return UpOutcome(1, f"no word from {who} for {silent:.0f} s {self.where()}: "
                                     "is it running on this --run and endpoint?")
+
+    async def _a_child_failed(self, wait: float = 2.0) -> bool:
+        """Whether a role other than the env exits with an error within ``wait`` s: a role
+        that fails (a user method that raised) drops its token just before it exits, and its
+        own error, at the end of its log, says more than "liveliness lost"."""
+        erring = [c for c in self.children if c.role != "env" and "] error: " in c.tail(3)]
+        deadline = time.monotonic() + wait  # only those that said "error:" are waited for
+        while erring:
+            if any(c.proc.poll() not in (None, 0) for c in erring):
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            await asyncio.sleep(0.05)
+        return False
 
     def _success(self) -> UpOutcome:
         settings = BenchSettings.from_dict(self.plan) if self.plan else self.opts.settings

@@ -1,0 +1,114 @@
+"""``agentcomm up`` as a user meets it (issue 15): what it prints, what it leaves behind, and
+how it ends on a failure or a signal.  Small runs; every wait has a generous deadline."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = [pytest.mark.net]
+
+
+def flat(text: str) -> str:
+    return " ".join(text.split())
+
+
+def start_up(args, tmp_path, **kw):
+    """``agentcomm up`` in a fresh process whose temporary directory is ``tmp_path/tmp``."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir(exist_ok=True)
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "COLUMNS": "200", "TMPDIR": str(tmp)}
+    return subprocess.Popen([sys.executable, "-m", "agentcomm.cli", "up", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env, cwd=tmp_path, start_new_session=True, **kw), tmp
+
+
+def finish(proc, timeout=120):
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        raise
+    return proc.returncode, out, err
+
+
+def wait_for(condition, what: str, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(0.05)
+
+
+def test_a_successful_run_explains_itself_and_leaves_no_log_directory(tmp_path):
+    proc, tmp = start_up(["--task", "nav", "--method", "full", "--episodes", "2",
+                          "--loss", "0.5", "--run", "ok1"], tmp_path)
+    code, out, err = finish(proc)
+    assert code == 0, err
+    text = flat(out)
+    assert "% of waypoints reached" in text and "NPD = how much of the clean score" in text
+    assert "recording: runs/ok1.mcap" in text
+    assert "next: agentcomm analyze runs/ok1.mcap" in text
+    assert (tmp_path / "runs" / "ok1.mcap").exists()
+    assert list(tmp.iterdir()) == []  # the log directory went with the success
+
+
+def test_a_failed_run_keeps_its_logs_and_says_where(tmp_path):
+    spec = "tests.fixtures.raising:RaisesInEncode"
+    proc, tmp = start_up(["--task", "nav", "--method", spec, "--episodes", "1",
+                          "--no-record"], tmp_path)
+    code, out, err = finish(proc)
+    assert code == 1 and out == ""
+    text = flat(err)
+    assert f"method {spec} raised in encode: ZeroDivisionError" in text
+    kept = [p for p in tmp.iterdir()]
+    assert len(kept) == 1 and f"the roles' logs are kept in {kept[0]}" in text
+    assert any("raised in encode" in p.read_text() for p in kept[0].iterdir())
+
+
+def test_sigterm_ends_up_with_143_and_one_line(tmp_path):
+    proc, tmp = start_up(["--task", "nav", "--method", "full", "--episodes", "3000",
+                          "--concurrency", "2", "--no-record"], tmp_path)
+
+    def running() -> bool:  # every role has said it is up: the run is under way
+        logs = [p for d in tmp.iterdir() for p in d.iterdir()] if tmp.exists() else []
+        env_log = [p for p in logs if p.name.startswith("env")]
+        return bool(env_log) and "running" in env_log[0].read_text()
+
+    wait_for(running, "the environment to start running episodes")
+    proc.send_signal(signal.SIGTERM)
+    code, _, err = finish(proc)
+    assert code == 143, err
+    assert "interrupted (SIGTERM)" in flat(err) and "Traceback" not in err
+    assert flat(err).count("error:") == 1
+
+
+def _loaded(pid: int, library: str) -> bool:
+    try:
+        return library in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("library", ["_multiarray_umath", "zenoh"])
+def test_sigint_while_up_starts_is_not_a_traceback(tmp_path, library):
+    """Ctrl-C in the first moments: while the command modules import (numpy loading) or
+    the Zenoh session opens.  Status 130, one line, no traceback."""
+    if not Path("/proc/self/maps").exists():
+        pytest.skip("needs /proc/<pid>/maps to see how far the process got")
+    proc, _ = start_up(["--task", "nav", "--method", "full", "--episodes", "50",
+                        "--no-record"], tmp_path)
+    wait_for(lambda: _loaded(proc.pid, library) or proc.poll() is not None,
+             f"up to load {library}")
+    proc.send_signal(signal.SIGINT)
+    code, _, err = finish(proc)
+    assert code == 130, (code, err)
+    assert "Traceback" not in err, err
+    assert flat(err).count("error:") == 1 and "interrupted" in err
