@@ -22,7 +22,7 @@ PURE = ("channel", "tasks", "methods", "protocol", "bench", "metrics", "draws", 
 #: What each pure package may not import, by top-level agentcomm subpackage (or module).
 FORBIDDEN_FOR_PURE = ("transport", "roles", "record", "report", "cli")
 #: Layer rank: a module may import only from layers of equal or lower rank.
-RANK = {"transport": 2, "roles": 3, "record": 4, "report": 4, "cli": 5}
+RANK = {"transport": 2, "roles": 3, "record": 4, "report": 4, "api": 5, "cli": 5}
 
 
 def _module_name(path: Path) -> str:

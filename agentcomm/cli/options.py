@@ -8,8 +8,9 @@ that turns them into validated settings.
 * :func:`flags` expands such groups into a command's signature: the command takes one
   ``channel: ChannelFlags`` (and/or ``what: RunFlags``) parameter, typer sees the flags.
 * :func:`bench_settings` turns the groups into a validated
-  :class:`~agentcomm.bench.conditions.BenchSettings` (``bench``, ``up``, ``env`` and the
-  Python API all use it); :meth:`ChannelFlags.settings` does the same for the channel alone.
+  :class:`~agentcomm.bench.conditions.BenchSettings` (``bench``, ``up``, ``env``) through
+  :func:`agentcomm.api.settings`, which the Python API exposes under the same names;
+  :meth:`ChannelFlags.settings` does the same for the channel alone.
 
 Adding a flag: add a field with :func:`option` to the right group (its name is the
 :class:`~agentcomm.settings.ChannelSettings` field for a channel flag); every command that
@@ -27,14 +28,9 @@ from typing import Annotated, Any, TypeVar
 
 import typer
 
-from agentcomm.bench.conditions import (
-    ALL_DIMENSIONS,
-    ALL_METHODS,
-    ALL_TASKS,
-    BenchSettings,
-    expand,
-)
-from agentcomm.settings import STEP_MS, ChannelSettings, SettingsError
+from agentcomm import api
+from agentcomm.bench.conditions import ALL_DIMENSIONS, ALL_METHODS, ALL_TASKS, BenchSettings
+from agentcomm.settings import STEP_MS, ChannelSettings
 
 #: Help panels (``rich_help_panel``): the benchmark's dimensions, what is run, what is written.
 DIMENSIONS_PANEL = "AgentComm-Bench dimensions"
@@ -89,14 +85,13 @@ class ChannelFlags:
     step_ms: float = option(STEP_MS, "--step-ms", typ=float,
                             help="duration of one decision step in ms")
 
+    def values(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
     def settings(self, sweep: tuple[str, ...] = ()) -> ChannelSettings:
         """The validated channel (raises :class:`SettingsError` naming the flag and fix);
         ``sweep`` names the swept dimensions (a swept loss gives ``--burst`` its loss)."""
-        channel = ChannelSettings(**{f.name: getattr(self, f.name) for f in fields(self)})
-        if self.burst is not None and self.loss == 0.0 and "loss" not in sweep:
-            raise SettingsError(f"--burst {self.burst} shapes the loss of --loss, which is 0: "
-                                "give --loss too (e.g. --loss 0.3 --burst 0.5)")
-        return channel
+        return api.channel_settings(sweep, **self.values())
 
 
 @dataclass(frozen=True)
@@ -145,24 +140,11 @@ class RunFlags:
 
 
 def bench_settings(what: RunFlags, channel: ChannelFlags) -> BenchSettings:
-    """The one way from flags to a validated :class:`BenchSettings`: names resolved (``all``),
-    ranges checked, every method built once with its parameters (a bad name, parameter or a
-    user method whose ``__init__`` raises fails here, before any work), and ``--param`` only
-    for methods that run."""
-    settings = BenchSettings(
-        tasks=expand(what.task, ALL_TASKS, "task"),
-        methods=expand(what.method, ALL_METHODS, "method", allow_custom=True),
-        sweep=(sweep := expand(what.sweep, ALL_DIMENSIONS, "sweep dimension")),
-        channel=channel.settings(sweep), episodes=what.episodes, seed=what.seed,
-        n_agents=what.agents, method_params=method_params(list(what.param)))
-    unknown = set(settings.method_params) - set(settings.methods)
-    if unknown:
-        raise SettingsError(f"--param names method(s) {', '.join(sorted(unknown))} that are not "
-                            f"run (running: {', '.join(settings.methods)})")
-    from agentcomm.methods import make_method
-    for m in settings.methods:
-        make_method(m, **settings.method_params.get(m, {}))
-    return settings
+    """The flags as validated :class:`BenchSettings`, through :func:`agentcomm.api.settings`
+    (the one function from options to settings: the Python API takes the same names)."""
+    return api.settings(task=what.task, method=what.method, sweep=what.sweep,
+                        episodes=what.episodes, seed=what.seed, agents=what.agents,
+                        param=list(what.param), **channel.values())
 
 
 # --- expanding groups into a command's signature ------------------------------------------------
@@ -254,28 +236,5 @@ Params = Annotated[list[str] | None, typer.Option(
     "--param", help="method parameter METHOD.KEY=VALUE, e.g. resilient.lambda=0.5 (repeatable)")]
 
 
-def _value(text: str) -> Any:
-    low = text.lower()
-    if low in ("none", "null"):
-        return None
-    if low in ("true", "false"):
-        return low == "true"
-    for conv in (int, float):
-        try:
-            return conv(text)
-        except ValueError:
-            pass
-    return text
-
-
-def method_params(items: list[str] | None) -> dict[str, dict[str, Any]]:
-    """``["resilient.lambda=0.5"]`` -> ``{"resilient": {"lambda": 0.5}}``."""
-    out: dict[str, dict[str, Any]] = {}
-    for item in items or []:
-        key, eq, value = item.partition("=")
-        method, dot, name = key.rpartition(".")
-        if not eq or not dot or not method or not name:
-            raise SettingsError(f"--param {item!r} must look like METHOD.KEY=VALUE, "
-                                "e.g. resilient.lambda=0.5")
-        out.setdefault(method, {})[name] = _value(value)
-    return out
+_value = api.parse_value
+method_params = api.method_params
