@@ -67,8 +67,8 @@ def make_method(spec: str, **params: Any) -> Method:
     if isinstance(cls, type):
         try:
             obj = cls(**params)
-        except TypeError as exc:  # a bad --param: a user error, said as such
-            raise TypeError(f"method {spec}: {exc}") from exc
+        except (TypeError, ValueError):  # a bad --param: the method's own message says which
+            raise
         except Exception as exc:
             raise MethodRaised(spec, "__init__", exc) from exc
     else:

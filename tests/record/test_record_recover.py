@@ -180,8 +180,9 @@ def test_sigkill_of_the_proxy_mid_run_recovers(tmp_path):
     unfinished, and recover gives a valid file whose finished episodes replay exactly."""
     path = tmp_path / "up.mcap"
     up = subprocess.Popen(
-        [sys.executable, "-m", "agentcomm.cli", "up", "--task", "nav", "--loss", "0.4",
-         "--episodes", "400", "--timeout", "10", "--record", str(path)],
+        [sys.executable, "-m", "agentcomm.cli", "up", "--task", "nav", "--method", "full",
+         "--loss", "0.4", "--episodes", "400", "--concurrency", "1", "--timeout", "10",
+         "--record", str(path)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**os.environ, "COLUMNS": "200"})
     kids: dict[str, int] = {}
