@@ -12,15 +12,17 @@ that turns them into validated settings.
   :func:`agentcomm.api.settings`, which the Python API exposes under the same names;
   :meth:`ChannelFlags.settings` does the same for the channel alone.
 
-Adding a flag: add a field with :func:`option` to the right group (its name is the
-:class:`~agentcomm.settings.ChannelSettings` field for a channel flag); every command that
-takes the group gets it, in the panel given.
+Adding a flag: add a field with :func:`option` to the right group, named as the keyword of
+:func:`agentcomm.api.settings` it feeds (for a channel flag: the
+:class:`~agentcomm.settings.ChannelSettings` field); every command that takes the group gets
+it, in the panel given, and the Python API gets the keyword.
 """
 
 from __future__ import annotations
 
 import functools
 import inspect
+import typing
 from collections.abc import Callable
 from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
@@ -37,6 +39,7 @@ DIMENSIONS_PANEL = "AgentComm-Bench dimensions"
 RUN_PANEL = "run"
 OUTPUT_PANEL = "output"
 NETWORK_PANEL = "network"
+
 
 def _completer(*names: str) -> Callable[[str], list[str]]:
     """Shell completion of a name option (``agentcomm --install-completion``)."""
@@ -86,7 +89,7 @@ class ChannelFlags:
                             help="duration of one decision step in ms")
 
     def values(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        return flag_values(self)
 
     def settings(self, sweep: tuple[str, ...] = ()) -> ChannelSettings:
         """The validated channel (raises :class:`SettingsError` naming the flag and fix);
@@ -138,13 +141,21 @@ class RunFlags:
         help="method parameter METHOD.KEY=VALUE, e.g. resilient.lambda=0.5 (repeatable)")
     given: frozenset[str] = field(default=frozenset(), metadata={"option": None})
 
+    def values(self) -> dict[str, Any]:
+        return flag_values(self)
+
+
+def flag_values(group: Any) -> dict[str, Any]:
+    """A group's flags by field name: the keyword arguments of :func:`agentcomm.api.settings`
+    (a new flag is a new keyword there, under the same name)."""
+    return {f.name: getattr(group, f.name) for f in fields(group)
+            if f.metadata.get("option") is not None}
+
 
 def bench_settings(what: RunFlags, channel: ChannelFlags) -> BenchSettings:
     """The flags as validated :class:`BenchSettings`, through :func:`agentcomm.api.settings`
     (the one function from options to settings: the Python API takes the same names)."""
-    return api.settings(task=what.task, method=what.method, sweep=what.sweep,
-                        episodes=what.episodes, seed=what.seed, agents=what.agents,
-                        param=list(what.param), **channel.values())
+    return api.settings(**what.values(), **channel.values())
 
 
 # --- expanding groups into a command's signature ------------------------------------------------
@@ -154,11 +165,12 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 def _group_params(cls: type, overrides: dict[str, Any]) -> list[inspect.Parameter]:
     out = []
+    hints = typing.get_type_hints(cls)  # the field annotations as types, not strings
     for f in fields(cls):
         info = f.metadata.get("option")
         if info is None:
             continue
-        typ = f.metadata.get("type") or f.type
+        typ = f.metadata.get("type") or hints[f.name]
         default = overrides.get(f.name, f.default if f.default is not MISSING else None)
         if isinstance(default, tuple):
             default = list(default) or None
