@@ -136,13 +136,18 @@ def print_summary(results: BenchResults, title: str = "agentcomm bench") -> None
     clean and maximum-severity performance, NPD at maximum severity and AURC."""
     if not results.settings.sweep:
         t = Table(title=title)
-        for c in ("task", "method", "condition", "mean", "±ci95", "NPD %", "msgs/step",
-                  "payload bits/step", "wire bytes/step"):
-            t.add_column(c, justify="right" if c not in ("task", "method", "condition") else "left")
+        # The names never shrink (a narrow terminal cuts "resilient" to "resil…" otherwise);
+        # the load columns' headers wrap instead.
+        for c, key in (("task", "task"), ("method", "method"), ("condition", "condition")):
+            width = max([len(c), *(len(str(getattr(s, key))) for s in results.summary)])
+            t.add_column(c, min_width=width, no_wrap=True)
+        for c in ("mean", "±ci95", "NPD %", "msgs", "kbit", "kB"):  # load: see explain()
+            t.add_column(c, justify="right")
         for s in results.summary:
             t.add_row(s.task, s.method, s.condition, f"{s.mean:.1f}", _num(s.ci95),
                       "" if math.isnan(s.npd) else f"{s.npd:.1f}", f"{s.messages_per_step:.1f}",
-                      f"{s.payload_bits_per_step:,.0f}", f"{s.wire_bytes_per_step:,.0f}")
+                      f"{s.payload_bits_per_step / 1000:.1f}",
+                      f"{s.wire_bytes_per_step / 1000:.1f}")
         out.print(t)
         return
     curves: dict[tuple, list] = defaultdict(list)
@@ -187,15 +192,19 @@ def explain(results: BenchResults, next_step: str, recording: str | None = None)
     n = s.episodes
     ci = ("±ci95 is the half-width of its 95 % confidence interval" if n > 1
           else "a confidence interval needs at least 2 episodes (n/a here)")
-    lines = [f"mean = {measures}; averaged over {n} episode{'s' if n != 1 else ''} "
-             f"(seeds {s.seed}..{s.seed + n - 1}); {ci}."]
+    eps = f"{n} episode{'s' if n != 1 else ''} (seeds {s.seed}..{s.seed + n - 1})"
+    if s.sweep:
+        lines = [f"performance = {measures}; each a mean over {eps} per severity."]
+    else:
+        lines = [f"mean = {measures}; averaged over {eps}; {ci}."]
     if s.sweep:
         lines.append("P(0) / P(max) = mean clean / at the dimension's worst severity; "
                      "NPD = how much of the clean score was lost, (P(0) - P) / P(0); "
                      "AURC = area under the robustness curve, % of the clean area.")
     else:
         lines.append("NPD = how much of the clean score was lost under the impairment, "
-                     "(clean - impaired) / clean.")
+                     "(clean - impaired) / clean; msgs, kbit, kB = load per step (messages, "
+                     "payload kilobits, wire kilobytes).")
         lines += story(results)
     if recording:
         lines.append(f"recording: {recording} (every copy sent, dropped and delivered)")
