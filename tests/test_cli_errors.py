@@ -259,3 +259,21 @@ def test_debug_shows_the_traceback_of_a_user_method():
     assert r.returncode == 2
     assert "Traceback" in r.stderr and "raising.py" in r.stderr
     assert f"method {spec} raised in encode" in flat(r.stderr)
+
+
+def test_report_into_a_file_is_refused_before_any_work(tmp_path):
+    res = tmp_path / "res"
+    assert invoke([*SMALL, "--out", str(res)]).exit_code == 0
+    f = tmp_path / "afile"
+    f.write_text("x")
+    r = invoke(["report", str(res), "--out", str(f), "--no-failures"])
+    assert r.exit_code == 2
+    assert f"report directory (--out) {f} is a file" in one_error_line(r.stderr)
+
+
+def test_paper_under_a_file_is_refused_before_any_work(tmp_path):
+    f = tmp_path / "afile"
+    f.write_text("x")
+    r = invoke(["paper", "--out", str(f / "paper"), "--episodes", "2"])
+    assert r.exit_code == 2
+    assert f"its parent {f} is a file" in one_error_line(r.stderr)

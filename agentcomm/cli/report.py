@@ -11,6 +11,7 @@ import typer
 from agentcomm.cli.bench import run_with_progress
 from agentcomm.cli.output import err, fail, progress_bar
 from agentcomm.cli.output import out as stdout
+from agentcomm.paths import OutputPathError, check_output_dir
 
 
 def register(app: typer.Typer) -> None:
@@ -57,6 +58,10 @@ def report(
                  f"--out {directory}`")
     results = merge(loaded)
     target = out or directory / "report"
+    try:  # before any work: a report that cannot be written is refused now
+        check_output_dir(target, "report directory (--out)")
+    except OutputPathError as exc:
+        fail(str(exc))
     if standard and html:
         fail("--html writes the full report; drop --standard (the R1-R5 block is Markdown to "
              "paste) or drop --html")
@@ -163,7 +168,8 @@ def paper(
 
     try:
         plan = PaperPlan(episodes=episodes, seed=seed, failures=failures, html=html)
-    except (SettingsError, ValueError) as exc:
+        check_output_dir(out, "--out")
+    except (SettingsError, ValueError, OutputPathError) as exc:
         fail(str(exc))
     started = time.perf_counter()
     with progress_bar(plan.total_episodes(), "episodes") as bar:
