@@ -60,17 +60,20 @@ def test_a_successful_run_explains_itself_and_leaves_no_log_directory(tmp_path):
     assert list(tmp.iterdir()) == []  # the log directory went with the success
 
 
-def test_a_failed_run_keeps_its_logs_and_says_where(tmp_path):
+@pytest.mark.parametrize("debug", [False, True])
+def test_a_failed_run_keeps_its_logs_and_says_where(tmp_path, debug):
     spec = "tests.fixtures.raising:RaisesInEncode"
     proc, tmp = start_up(["--task", "nav", "--method", spec, "--episodes", "1",
-                          "--no-record"], tmp_path)
+                          "--no-record", *(["--debug"] if debug else [])], tmp_path)
     code, out, err = finish(proc)
     assert code == 1 and out == ""
     text = flat(err)
     assert f"method {spec} raised in encode: ZeroDivisionError" in text
     kept = [p for p in tmp.iterdir()]
     assert len(kept) == 1 and f"the roles' logs are kept in {kept[0]}" in text
-    assert any("raised in encode" in p.read_text() for p in kept[0].iterdir())
+    logs = "".join(p.read_text() for p in kept[0].iterdir())
+    assert "raised in encode" in logs
+    assert ("Traceback" in logs) == debug  # the traceback only with --debug
 
 
 def test_sigterm_ends_up_with_143_and_one_line(tmp_path):

@@ -139,6 +139,8 @@ def up(
         fail(f"--timeout {timeout} must be positive")
     _endpoints(listen, connect)  # a bad endpoint is a one-line error here, not in the run
     settings = settings_or_fail(what, channel, debug)
+    if debug:  # the roles log the traceback of an error (agentcomm.roles.node), in the kept logs
+        os.environ["AGENTCOMM_DEBUG"] = "1"
     given = ["method"] if "method" in what.given else []
     if not settings.channel.is_clean():
         given.append("channel")

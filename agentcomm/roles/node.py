@@ -13,7 +13,9 @@ Messages of an episode whose start has not arrived yet are kept until it does.
 from __future__ import annotations
 
 import asyncio
+import os
 import signal
+import traceback
 from typing import Any
 
 from agentcomm.protocol.hostile import SequenceGuard, reject_unstarted
@@ -227,6 +229,8 @@ async def run(config: RoleConfig, node: int) -> int:
         reject_unstarted(rt, n.early)  # wrong episode ids are rejections too
         if rt.error is not None:
             log(config.label, f"error: {rt.error}")
+            if os.environ.get("AGENTCOMM_DEBUG"):  # `up --debug`: the traceback, after the line
+                log(config.label, "".join(traceback.format_exception(rt.error)).rstrip())
             return 1
         if getattr(rt, "interrupted", None):  # a signal, not the run's end: say so
             log(config.label, f"stopped by {rt.interrupted}")

@@ -289,7 +289,7 @@ class Supervisor:
         """Whether a role other than the env exits with an error within ``wait`` s: a role
         that fails (a user method that raised) drops its token just before it exits, and its
         own error, at the end of its log, says more than "liveliness lost"."""
-        erring = [c for c in self.children if c.role != "env" and "] error: " in c.tail(3)]
+        erring = [c for c in self.children if c.role != "env" and "] error: " in c.tail(60)]
         deadline = time.monotonic() + wait  # only those that said "error:" are waited for
         while erring:
             if any(c.proc.poll() not in (None, 0) for c in erring):
