@@ -7,6 +7,7 @@ import os
 import re
 import subprocess
 import sys
+from dataclasses import fields
 from pathlib import Path
 
 import pytest
@@ -61,9 +62,15 @@ def test_all_and_every_default_are_shown(command):
                           ("--method", "resilient | all | package.module:Class"),
                           ("--sweep", "conflict | all")):
         assert flag in text and choices in text, (flag, choices)
-    for flag in ("--episodes", "--seed", "--agents", "--task", "--method", "--loss"):
-        after = text.split(flag, 1)[1][:300]
-        assert "[default:" in after, flag
+    from agentcomm.cli.options import ChannelFlags, RunFlags
+    for cls in (ChannelFlags, RunFlags):
+        for f in fields(cls):
+            info = f.metadata.get("option")
+            if info is None:
+                continue
+            flag = info.default  # the first declaration of an Annotated option
+            row = re.search(rf"{re.escape(flag)}\s.*?(?=│ --|╰)", text.replace("│ │", "│"))
+            assert row and "[default:" in row.group(0), flag
 
 
 def test_up_and_bench_show_their_different_defaults():

@@ -71,14 +71,15 @@ class ChannelFlags:
                          help="D2 packet loss as a fraction: 0.8 = 80 %")
     burst: float | None = option(
         None, "--burst", typ=float | None,
-        help="Gilbert-Elliott burstiness b in [0, 0.99] of the --loss (needs --loss); "
-             "absent = Bernoulli loss")
+        help="Gilbert-Elliott burstiness b in [0, 0.99] of the --loss (needs --loss)",
+        show_default="off: Bernoulli loss")
     bandwidth: float = option(
         0.0, "--bandwidth", typ=float,
         help="D3 bandwidth collapse: fraction of the 12 800-bit capacity removed")
     budget: float | None = option(
         None, "--budget", typ=float | None,
-        help="bit budget per link and step, in multiples of 12 800 (replaces --bandwidth)")
+        help="bit budget per link and step, in multiples of 12 800 (replaces --bandwidth)",
+        show_default="off")
     async_steps: int = option(0, "--async-steps", typ=int,
                               help="D4 asynchrony: extra delay uniform in 0..N steps")
     stale_steps: int = option(0, "--stale-steps", typ=int,
@@ -130,7 +131,7 @@ class RunFlags:
     sweep: tuple[str, ...] = option(
         (), "--sweep", typ=list[str] | None, panel=RUN_PANEL,
         help=f"{SWEEP_CHOICES} (repeatable): 11 severities each, instead of one condition",
-        autocompletion=_completer(*ALL_DIMENSIONS, "all"))
+        autocompletion=_completer(*ALL_DIMENSIONS, "all"), show_default="none")
     episodes: int = option(30, "--episodes", typ=int, panel=RUN_PANEL,
                            help="episodes per condition (a 95 % CI needs at least 2)")
     seed: int = option(42, "--seed", typ=int, panel=RUN_PANEL,
@@ -138,7 +139,8 @@ class RunFlags:
     agents: int = option(4, "--agents", typ=int, panel=RUN_PANEL, help="number of agents")
     param: tuple[str, ...] = option(
         (), "--param", typ=list[str] | None, panel=RUN_PANEL,
-        help="method parameter METHOD.KEY=VALUE, e.g. resilient.lambda=0.5 (repeatable)")
+        help="method parameter METHOD.KEY=VALUE, e.g. resilient.lambda=0.5 (repeatable)",
+        show_default="none")
     given: frozenset[str] = field(default=frozenset(), metadata={"option": None})
 
     def values(self) -> dict[str, Any]:
