@@ -11,6 +11,7 @@ import typer
 from agentcomm.cli.bench import run_with_progress
 from agentcomm.cli.output import err, fail, progress_bar
 from agentcomm.cli.output import out as stdout
+from agentcomm.paths import OutputPathError, check_output_dir
 
 
 def register(app: typer.Typer) -> None:
@@ -21,7 +22,7 @@ def register(app: typer.Typer) -> None:
 def report(
     directory: Annotated[Path, typer.Argument(help="a `agentcomm bench --out` directory")],
     standard: Annotated[bool, typer.Option(
-        "--standard", help="write only the R1-R5 reporting block (SPEC.md §6)")] = False,
+        "--standard", help="write only the R1-R5 reporting block (docs/report.md)")] = False,
     with_dirs: Annotated[list[Path] | None, typer.Option(
         "--with", help="more bench directories to merge in (e.g. the fixed conditions R2 "
                        "needs); repeatable")] = None,
@@ -57,6 +58,10 @@ def report(
                  f"--out {directory}`")
     results = merge(loaded)
     target = out or directory / "report"
+    try:  # before any work: a report that cannot be written is refused now
+        check_output_dir(target, "report directory (--out)")
+    except OutputPathError as exc:
+        fail(str(exc))
     if standard and html:
         fail("--html writes the full report; drop --standard (the R1-R5 block is Markdown to "
              "paste) or drop --html")
@@ -157,13 +162,14 @@ def paper(
     html: Annotated[bool, typer.Option(
         "--html", help="also write OUT/report/report.html: one self-contained page")] = False,
 ) -> None:
-    """Run every published experiment (SPEC.md §7) and write one report: OUT/report/report.md."""
+    """Run every published experiment (docs/report.md); one report: OUT/report/report.md."""
     from agentcomm.report.paper import PaperPlan, run_paper
     from agentcomm.settings import SettingsError
 
     try:
         plan = PaperPlan(episodes=episodes, seed=seed, failures=failures, html=html)
-    except (SettingsError, ValueError) as exc:
+        check_output_dir(out, "--out")
+    except (SettingsError, ValueError, OutputPathError) as exc:
         fail(str(exc))
     started = time.perf_counter()
     with progress_bar(plan.total_episodes(), "episodes") as bar:

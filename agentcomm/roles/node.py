@@ -13,7 +13,9 @@ Messages of an episode whose start has not arrived yet are kept until it does.
 from __future__ import annotations
 
 import asyncio
+import os
 import signal
+import traceback
 from typing import Any
 
 from agentcomm.protocol.hostile import SequenceGuard, reject_unstarted
@@ -216,10 +218,19 @@ async def run(config: RoleConfig, node: int) -> int:
             rt.subscribe(rt.keys.rx(node), n.on_message)
         rt.announce()
         log(config.label, f"up on run {config.run}")
+        wait_env = config.options.get("wait_env")  # standalone with --timeout (agentcomm.cli)
+        if wait_env:
+            env_seen = asyncio.Event()
+            rt.subscribe_liveliness(rt.keys.alive_all, lambda key, _p, deleted: (
+                None if deleted or "/alive/env/" not in key else env_seen.set()))
+            await rt.wait(env_seen, wait_env, f"an environment on run {config.run} (start "
+                                              f"`agentcomm env --run {config.run}`)")
         await rt.stop.wait()
         reject_unstarted(rt, n.early)  # wrong episode ids are rejections too
         if rt.error is not None:
             log(config.label, f"error: {rt.error}")
+            if os.environ.get("AGENTCOMM_DEBUG"):  # `up --debug`: the traceback, after the line
+                log(config.label, "".join(traceback.format_exception(rt.error)).rstrip())
             return 1
         if getattr(rt, "interrupted", None):  # a signal, not the run's end: say so
             log(config.label, f"stopped by {rt.interrupted}")

@@ -17,6 +17,7 @@ import asyncio
 import contextlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -82,6 +83,7 @@ class UpOutcome:
     message: str = ""
     results: BenchResults | None = None
     processes: list[dict[str, Any]] = field(default_factory=list)
+    logdir: Path | None = None  # the roles' logs, kept only when the run failed
 
 
 def _signal_name(code: int) -> str:
@@ -232,8 +234,8 @@ class Supervisor:
             await asyncio.sleep(0.05)
             if rt.stop.is_set():
                 why = getattr(rt, "interrupted", None) or str(rt.error or "stopped")
-                return UpOutcome(130 if why == "SIGINT" else 1,
-                                 f"interrupted ({why}) {self.where()}")
+                code = 128 + signal.Signals[why] if why in ("SIGINT", "SIGTERM") else 1
+                return UpOutcome(code, f"interrupted ({why}) {self.where()}")
             if self.finished is not None:
                 env = next((c for c in self.children if c.role == "env"), None)
                 if env is None or env.proc.poll() is not None or \
@@ -245,6 +247,11 @@ class Supervisor:
                     continue
                 if c.role != "env" and self.finished is not None:
                     continue
+                if c.role == "env" and self.finished is None and await self._a_child_failed():
+                    # the env ended because another role failed: that role's error says why
+                    c = next(k for k in self.children
+                             if k.role != "env" and k.proc.poll() not in (None, 0))
+                    code = c.proc.poll()
                 # Give the environment a moment to report where the run stood.
                 env = next((k for k in self.children if k.role == "env"), None)
                 deadline = time.monotonic() + 2.0
@@ -261,9 +268,13 @@ class Supervisor:
                                        if tail else ""))
             if self.env_error is not None:
                 await asyncio.sleep(0.2)
+                if self.finished is None and await self._a_child_failed():
+                    continue
                 return UpOutcome(1, self.env_error)
             if self.lost:
                 await asyncio.sleep(0.3)
+                if self.finished is None and await self._a_child_failed():
+                    continue
                 return UpOutcome(1, f"{self.lost[0]} {self.where()}"
                                  + (f"; the environment reports: {self.env_error}"
                                     if self.env_error else ""))
@@ -273,6 +284,20 @@ class Supervisor:
                 who = "the environment" + ("" if env_local else " (not started here)")
                 return UpOutcome(1, f"no word from {who} for {silent:.0f} s {self.where()}: "
                                     "is it running on this --run and endpoint?")
+
+    async def _a_child_failed(self, wait: float = 2.0) -> bool:
+        """Whether a role other than the env exits with an error within ``wait`` s: a role
+        that fails (a user method that raised) drops its token just before it exits, and its
+        own error, at the end of its log, says more than "liveliness lost"."""
+        erring = [c for c in self.children if c.role != "env" and "] error: " in c.tail(60)]
+        deadline = time.monotonic() + wait  # only those that said "error:" are waited for
+        while erring:
+            if any(c.proc.poll() not in (None, 0) for c in erring):
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            await asyncio.sleep(0.05)
+        return False
 
     def _success(self) -> UpOutcome:
         settings = BenchSettings.from_dict(self.plan) if self.plan else self.opts.settings
@@ -305,8 +330,17 @@ async def _up(sup: Supervisor) -> UpOutcome:
 
 
 def run_up(opts: UpOptions, progress=None) -> UpOutcome:
+    """Run ``up``; its log directory is removed after a successful run and kept (named in
+    ``UpOutcome.logdir``) after a failure, so nothing is left behind that nobody needs."""
     sup = Supervisor(opts, progress)
     try:
-        return asyncio.run(_up(sup))
+        outcome = asyncio.run(_up(sup))
+    except KeyboardInterrupt:  # SIGINT before the runtime's own handler was installed
+        outcome = UpOutcome(130, f"interrupted (SIGINT) {sup.where()}")
     finally:
         sup.stop_children()
+    if outcome.code == 0:
+        shutil.rmtree(sup.logdir, ignore_errors=True)
+    else:
+        outcome.logdir = sup.logdir
+    return outcome

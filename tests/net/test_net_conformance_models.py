@@ -9,10 +9,10 @@ import json
 
 import pytest
 
+from agentcomm.api import channel_settings
 from agentcomm.bench.conditions import BenchSettings
 from agentcomm.bench.results import json_document
 from agentcomm.bench.sweep import run_bench
-from agentcomm.cli.options import channel_settings
 
 pytestmark = [pytest.mark.net, pytest.mark.slow]
 
