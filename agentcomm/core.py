@@ -226,3 +226,42 @@ class Task(ABC):
     def settings(self) -> dict[str, Any]:
         """Task parameters recorded with the results."""
         return {"n_agents": self.n_agents, "n_steps": self.n_steps}
+
+
+@dataclass(frozen=True)
+class PolicyInput:
+    """What a batch of agents knows when it acts at one step: rows are (episode, agent).
+
+    ``obs`` (E, n, X) is each agent's own view (``Task.observe``), ``received`` (E, n, D) what
+    its method decoded from this step's deliveries; ``age`` (E, n, K), when the policy asks for
+    it, the steps since the newest message handed on each incoming link was sent (-1: none yet).
+    """
+
+    obs: np.ndarray
+    received: np.ndarray
+    seeds: np.ndarray  # (E,)
+    agents: np.ndarray  # (n,) agent ids
+    step: int
+    age: np.ndarray | None = None
+
+
+class Policy(ABC):
+    """How agents act: ``PolicyInput`` -> actions (E, n, A) in the layout of ``Task.act``.
+
+    Each task's own ``act`` is its scripted policy (:class:`agentcomm.tasks.policy.Scripted`,
+    the default plug-in); give your own with ``agentcomm bench --policy pkg.mod:Class``.  Like
+    methods, policies are pure and row-wise: row (e, a) of the actions depends only on row
+    (e, a) of the input, so one call serves a whole batch of episodes, or one agent process.
+    """
+
+    name: ClassVar[str] = "policy"
+    #: True when ``act`` reads ``PolicyInput.age`` (runners track message ages only then)
+    uses_age: ClassVar[bool] = False
+
+    @abstractmethod
+    def act(self, task: Task, x: PolicyInput) -> np.ndarray:
+        """Actions (E, n, A) of the agents ``x.agents`` for the task's ``advance``."""
+
+    def params(self) -> dict[str, Any]:
+        """Parameters recorded with the results."""
+        return {}

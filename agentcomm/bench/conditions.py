@@ -84,6 +84,8 @@ class BenchSettings:
     n_agents: int = 4
     method_params: dict[str, dict[str, Any]] = field(default_factory=dict)
     task_params: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: how the agents act: "scripted" (each task's own rule) or package.module:Class (issue 17)
+    policy: str = "scripted"
 
     def __post_init__(self) -> None:
         if not isinstance(self.episodes, int) or not 1 <= self.episodes <= 1_000_000:
@@ -127,6 +129,8 @@ class BenchSettings:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["channel"] = self.channel.to_dict()
+        if d["policy"] == "scripted":  # runs before --policy existed stay the same settings
+            del d["policy"]
         return d
 
     @classmethod

@@ -13,7 +13,7 @@ import numpy as np
 
 from agentcomm.channel import Channel, Delivery, Transmission
 from agentcomm.channel.rules import NOT_SENT
-from agentcomm.core import EncodeContext, Method, Outgoing, Task, World
+from agentcomm.core import EncodeContext, Method, Outgoing, Policy, PolicyInput, Task, World
 from agentcomm.settings import ChannelSettings
 
 
@@ -46,13 +46,15 @@ class StepView:
 def run_batch(task: Task, method: Method, settings: Sequence[ChannelSettings],
               seeds: Sequence[int] | np.ndarray, *, trace: bool = False,
               channel: Channel | None = None,
-              on_step: Callable[[StepView], None] | None = None) -> BatchResult:
+              on_step: Callable[[StepView], None] | None = None,
+              policy: Policy | None = None) -> BatchResult:
     """Run ``len(seeds)`` episodes, episode ``i`` under ``settings[i]`` with seed ``seeds[i]``.
 
     With ``trace`` the per-step facts the failure-mode tagging needs are kept (targets, decoded
     directives, positions, deliveries, team output).  ``channel`` replaces the seeded channel
     (replay drives one from a recording); ``on_step`` sees every step (the recorder).  This is
-    the only episode loop in process: recording and replay run through it too.
+    the only episode loop in process: recording and replay run through it too.  ``policy``
+    replaces the task's scripted ``act`` (issue 17); it acts for the whole batch at once.
     """
     seeds = np.asarray(seeds, dtype=np.int64)
     e = len(seeds)
@@ -68,6 +70,11 @@ def run_batch(task: Task, method: Method, settings: Sequence[ChannelSettings],
     budget = channel.params.budget_bits
     sent_slots = np.zeros(e, dtype=np.int64)
     rec: dict[str, list[np.ndarray]] = {}
+    ages = None
+    if policy is not None and policy.uses_age:
+        from agentcomm.tasks.policy import MessageAges
+
+        ages = MessageAges(e, task.n_agents, slots)
 
     for t in range(task.n_steps):
         obs = task.observe(world, t)
@@ -76,8 +83,13 @@ def run_batch(task: Task, method: Method, settings: Sequence[ChannelSettings],
         out = method.encode(vectors, EncodeContext(step=t, budget_bits=budget))
         tx = channel.transmit(t, out)
         delivery = channel.deliver(t)
-        received = method.decode(state, channel.inbox(delivery), t)
-        actions = task.act(obs, received, seeds, agents, t)
+        inbox = channel.inbox(delivery)
+        received = method.decode(state, inbox, t)
+        if policy is None:
+            actions = task.act(obs, received, seeds, agents, t)
+        else:
+            age = ages.update(inbox, t) if ages is not None else None
+            actions = policy.act(task, PolicyInput(obs, received, seeds, agents, t, age))
         if trace:
             _record(rec, task, world, obs, sources, received, actions, tx, delivery, seeds, t)
         task.advance(world, actions, t)

@@ -22,6 +22,7 @@ from agentcomm.methods import make_method
 from agentcomm.metrics import npd, summarize
 from agentcomm.settings import ChannelSettings
 from agentcomm.tasks import make_task
+from agentcomm.tasks.policy import make_policy
 
 #: Largest batch of episodes stepped together (bounds memory; ~100 MB at CP sizes).
 MAX_BATCH = 2048
@@ -94,6 +95,7 @@ def run_bench(settings: BenchSettings, progress: ProgressFn | None = None) -> Be
     seeds = settings.seeds()
     records: list[EpisodeRecord] = []
     batches = unique_total = 0
+    policy = make_policy(settings.policy)
     for task_name in settings.tasks:
         task = make_task(task_name, n_agents=settings.n_agents,
                          **settings.task_params.get(task_name, {}))
@@ -115,7 +117,7 @@ def run_bench(settings: BenchSettings, progress: ProgressFn | None = None) -> Be
                 for lo in range(0, len(group), MAX_BATCH):
                     chunk = group[lo : lo + MAX_BATCH]
                     res = run_batch(task, method, [keys[i][0] for i in chunk],
-                                    [keys[i][1] for i in chunk])
+                                    [keys[i][1] for i in chunk], policy=policy)
                     for j, i in enumerate(chunk):
                         perf[i] = (res, j)
                     batches += 1
