@@ -25,6 +25,7 @@ Usage::
     from agentcomm.tasks import make_task
     check_task(make_task("nav"))          # raises TaskCheckError naming the problem
     check_method("mypkg.mymod:MyMethod")  # the same for a method (docs/methods.md)
+    check_policy("mypkg.mymod:MyPolicy")  # and for an agent policy (docs/learning.md)
 
 """
 
@@ -36,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from agentcomm.core import Method, Task, Topology, World
+from agentcomm.core import Method, Policy, Task, Topology, World
 from agentcomm.settings import ChannelSettings
 from agentcomm.wire import BROADCAST, COORDINATOR, ENVIRONMENT
 
@@ -442,6 +443,100 @@ def check_method(method: str | Method, task: str | Task = "cp",
     return ["attributes", "encode", "decode", "determinism", "batch invariance"]
 
 
+class PolicyCheckError(AssertionError):
+    """A policy breaks the contract; the message names the policy, the check and the problem."""
+
+
+def _pfail(policy: Any, check: str, problem: str) -> None:
+    raise PolicyCheckError(f"policy {getattr(policy, 'name', type(policy).__name__)!r} fails "
+                           f"[{check}]: {problem}")
+
+
+def check_policy(policy: str | Policy, task: str | Task = "nav", method: str | Method = "full",
+                 seeds: Sequence[int] = (42, 43, 44, 45)) -> list[str]:
+    """Check an agent policy (``--policy``) against the contract of :class:`core.Policy`.
+
+    Steps ``task`` by hand through an impaired channel with ``method`` and checks every
+    ``act``: the scripted policy's action layout (shape, integer moves 0..4 or finite maps),
+    inputs left alone, purity, row-wise independence (an agent alone, as a networked agent
+    process acts, and an episode alone act as in the whole batch), then twin-run determinism
+    of whole episodes.  Raises :class:`PolicyCheckError`; returns the names of the checks.
+    """
+    from agentcomm.bench.runner import run_batch
+    from agentcomm.channel import Channel
+    from agentcomm.core import EncodeContext, PolicyInput
+    from agentcomm.tasks import make_task
+    from agentcomm.tasks.directed import DirectedTask
+    from agentcomm.tasks.policy import MessageAges, make_policy
+
+    p = make_policy(policy) if isinstance(policy, str) else policy
+    if not isinstance(p, Policy):
+        raise PolicyCheckError(f"{p!r} is not an agentcomm.core.Policy")
+    try:
+        json.dumps(p.params())
+    except (TypeError, ValueError) as exc:
+        _pfail(p, "params", f"params() must be JSON-serialisable: {exc}")
+    t = make_task(task) if isinstance(task, str) else task
+    m = _method(method)
+    seeds_arr = np.asarray(seeds, dtype=np.int64)
+    e, n, d = len(seeds_arr), t.n_agents, t.dim
+    world = t.reset(seeds_arr)
+    channel = Channel([IMPAIRED] * e, seeds_arr, t.topology, t.n_steps, m.copies, d)
+    slots = t.topology.inbox_links.shape[1]
+    state = m.init_state(e, n, slots, d)
+    ages = MessageAges(e, n, slots)
+    agents = np.arange(n)
+    moves = isinstance(t, DirectedTask)
+    for step in range(t.n_steps):
+        obs = t.observe(world, step)
+        out = m.encode(t.compose(t.sources(world, obs, step)),
+                       EncodeContext(step=step, budget_bits=channel.params.budget_bits))
+        channel.transmit(step, out)
+        inbox = channel.inbox(channel.deliver(step))
+        received = m.decode(state, inbox, step)
+        age = ages.update(inbox, step)
+        x = PolicyInput(obs, received, seeds_arr, agents, step, age if p.uses_age else None)
+        want = t.act(obs, received, seeds_arr, agents, step)
+        before = (obs.copy(), received.copy(), age.copy())
+        a = p.act(t, x)
+        if not isinstance(a, np.ndarray):
+            _pfail(p, "act", f"act must return a numpy array, got {type(a).__name__}")
+        if a.shape != want.shape:
+            _pfail(p, "act", f"actions have shape {a.shape}, the task needs {want.shape} "
+                   "(E episodes, n agents, the task's action width)")
+        if not all(np.array_equal(u, v) for u, v in zip(before, (obs, received, age),
+                                                        strict=True)):
+            _pfail(p, "act", f"act modified its inputs in place (step {step})")
+        if moves:
+            if not np.issubdtype(a.dtype, np.integer) or a.min() < 0 or a.max() > 4:
+                _pfail(p, "act", f"moves must be integers 0..4, got {a.dtype} "
+                       f"{a.min()}..{a.max()} at step {step}")
+        elif not (np.issubdtype(a.dtype, np.floating) and np.isfinite(a).all()):
+            _pfail(p, "act", f"maps must be finite floats, got {a.dtype} at step {step}")
+        again = p.act(t, PolicyInput(obs.copy(), received.copy(), seeds_arr.copy(),
+                                     agents.copy(), step, x.age))
+        if not np.array_equal(a, again):
+            _pfail(p, "purity", f"the same inputs gave other actions at step {step}: no "
+                   "global RNG and no state across calls")
+        for i in sorted({0, n - 1}):
+            one = p.act(t, PolicyInput(obs[:, i : i + 1], received[:, i : i + 1], seeds_arr,
+                                       agents[i : i + 1], step,
+                                       None if x.age is None else x.age[:, i : i + 1]))
+            if not np.array_equal(np.asarray(one), a[:, i : i + 1]):
+                _pfail(p, "row independence", f"agent {i} acting alone acts otherwise than "
+                       f"in the team (step {step}): an agent process acts alone")
+        last = p.act(t, PolicyInput(obs[-1:], received[-1:], seeds_arr[-1:], agents, step,
+                                    None if x.age is None else x.age[-1:]))
+        if not np.array_equal(np.asarray(last), a[-1:]):
+            _pfail(p, "row independence", f"episode {seeds_arr[-1]} alone acts otherwise than "
+                   f"in a batch of {e} (step {step})")
+        t.advance(world, a, step)
+    runs = [run_batch(t, m, [IMPAIRED] * e, seeds_arr, policy=p).scores for _ in range(2)]
+    if _same_scores(*runs) is not None:
+        _pfail(p, "determinism", "two identical impaired runs gave different scores")
+    return ["params", "act", "purity", "row independence", "determinism"]
+
+
 def check_task(task: Task | str, seeds: Sequence[int] = (42, 43, 44, 45),
                method: str | Method = "full", expected_steps: int | None = None) -> list[str]:
     """Run every check on ``task`` (a Task, or a registry name); raise
@@ -468,5 +563,6 @@ def check_task(task: Task | str, seeds: Sequence[int] = (42, 43, 44, 45),
     return ["topology", "api", "seeding", "steps", "determinism", "batch invariance"]
 
 
-__all__ = ["IMPAIRED", "SPEC_STEPS", "MethodCheckError", "TaskCheckError", "check_api",
-           "check_episodes", "check_method", "check_seeding", "check_task", "check_topology"]
+__all__ = ["IMPAIRED", "SPEC_STEPS", "MethodCheckError", "PolicyCheckError", "TaskCheckError",
+           "check_api", "check_episodes", "check_method", "check_policy", "check_seeding",
+           "check_task", "check_topology"]

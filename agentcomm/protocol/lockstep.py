@@ -33,11 +33,21 @@ import numpy as np
 
 from agentcomm.channel import Channel
 from agentcomm.channel.core import ChannelParams, Delivery, Transmission
-from agentcomm.core import EncodeContext, Inbox, Method, Outgoing, Task, Topology
+from agentcomm.core import (
+    EncodeContext,
+    Inbox,
+    Method,
+    Outgoing,
+    Policy,
+    PolicyInput,
+    Task,
+    Topology,
+)
 from agentcomm.methods import make_method
 from agentcomm.protocol.codec import pack_array, unpack_array
 from agentcomm.settings import ChannelSettings
 from agentcomm.tasks import make_task
+from agentcomm.tasks.policy import MessageAges, make_policy
 from agentcomm.wire import (
     BITS,
     BROADCAST,
@@ -76,6 +86,7 @@ class EpisodeSpec:
     truth: bool = False          # publish per-step ground truth (for a recorder)
     clock: str = "lockstep"
     step_ms: float = 40.0
+    policy: str = "scripted"     # how the agents act (issue 17): scripted or pkg.mod:Class
 
     def to_body(self) -> dict[str, Any]:
         return asdict(self)
@@ -104,7 +115,7 @@ class EpisodeSpec:
         if header.sender != ENVIRONMENT:
             raise WireError(f"start from node {header.sender}, not from the environment")
         spec = EpisodeSpec.from_body(body)
-        spec.task_obj(), spec.method_obj(), spec.channel_settings  # noqa: B018 - validate
+        spec.task_obj(), spec.method_obj(), spec.policy_obj(), spec.channel_settings  # noqa: B018
         return spec
 
     @property
@@ -117,6 +128,9 @@ class EpisodeSpec:
     def method_obj(self) -> Method:
         return _method(self.method, json.dumps(self.method_params, sort_keys=True))
 
+    def policy_obj(self) -> Policy:
+        return _policy(self.policy)
+
 
 @lru_cache(maxsize=64)
 def _task(name: str, n_agents: int, params: str) -> Task:
@@ -126,6 +140,11 @@ def _task(name: str, n_agents: int, params: str) -> Task:
 @lru_cache(maxsize=64)
 def _method(name: str, params: str) -> Method:
     return make_method(name, **json.loads(params))
+
+
+@lru_cache(maxsize=64)
+def _policy(name: str) -> Policy:
+    return make_policy(name)
 
 
 def senders_of(topo: Topology) -> list[int]:
@@ -422,11 +441,13 @@ class ReceiverEpisode:
         self.batch = batch
         self.task = task = spec.task_obj()
         self.method = spec.method_obj()
+        self.policy = spec.policy_obj()
         topo = task.topology
         self.slots = topo.inbox_links[agent]
         self.slot_of = {int(topo.links[li][0]): k for k, li in enumerate(self.slots) if li >= 0}
         self.k = len(self.slots)
         self.state = self.method.init_state(1, 1, self.k, task.dim)
+        self.ages = MessageAges(1, 1, self.k) if self.policy.uses_age else None
         self.seeds = np.array([spec.seed], dtype=np.int64)
         self.agents = np.array([agent], dtype=np.int64)
         self.t = 0
@@ -482,13 +503,15 @@ class ReceiverEpisode:
             return None
         inbox = self.inbox(self.ended.pop(t).get("stale", []))
         received = self.method.decode(self.state, inbox, t)
+        age = self.ages.update(inbox, t) if self.ages is not None else None
         obs = self.obs.pop(t)
         self.rx = []
         self.t += 1
         if self.batch is not None:
-            self.batch.add(self, t, obs, received)
+            self.batch.add(self, t, obs, received, age)
             return None
-        return self.task.act(obs[None, None], received, self.seeds, self.agents, t)[0, 0]
+        x = PolicyInput(obs[None, None], received, self.seeds, self.agents, t, age)
+        return self.policy.act(self.task, x)[0, 0]
 
 
 class ActBatch:
@@ -503,32 +526,36 @@ class ActBatch:
 
     def __init__(self, publish, schedule, on_error=None) -> None:
         self.publish, self.schedule, self.on_error = publish, schedule, on_error
-        self.items: list[tuple[ReceiverEpisode, int, np.ndarray, np.ndarray]] = []
+        self.items: list[tuple[ReceiverEpisode, int, np.ndarray, np.ndarray, Any]] = []
 
-    def add(self, r: ReceiverEpisode, t: int, obs: np.ndarray, received: np.ndarray) -> None:
+    def add(self, r: ReceiverEpisode, t: int, obs: np.ndarray, received: np.ndarray,
+            age: np.ndarray | None = None) -> None:
         if not self.items:
             self.schedule(self.run)
-        self.items.append((r, t, obs, received))
+        self.items.append((r, t, obs, received, age))
 
     def run(self) -> None:
         items, self.items = self.items, []
         groups: dict[tuple[int, int], list] = {}
         for item in items:
-            groups.setdefault((id(item[0].task), item[1]), []).append(item)
-        for (_, t), group in groups.items():
+            groups.setdefault((id(item[0].task), id(item[0].policy), item[1]), []).append(item)
+        for (_, _, t), group in groups.items():
             try:
                 first = group[0][0]
-                obs = np.stack([o for _, _, o, _ in group])[:, None]
-                received = np.concatenate([rec for _, _, _, rec in group], axis=0)
-                seeds = np.array([r.spec.seed for r, _, _, _ in group], dtype=np.int64)
-                actions = first.task.act(obs, received, seeds, first.agents, t)
+                obs = np.stack([item[2] for item in group])[:, None]
+                received = np.concatenate([item[3] for item in group], axis=0)
+                seeds = np.array([item[0].spec.seed for item in group], dtype=np.int64)
+                age = None if group[0][4] is None else \
+                    np.concatenate([item[4] for item in group], axis=0)
+                x = PolicyInput(obs, received, seeds, first.agents, t, age)
+                actions = first.policy.act(first.task, x)
             except Exception as exc:  # noqa: BLE001 - a role must report, not die silently
                 if self.on_error is None:
                     raise
                 self.on_error(exc)
                 continue
-            for (r, _, _, _), a in zip(group, actions, strict=True):
-                self.publish(r.spec.episode, t, a[0])
+            for item, a in zip(group, actions, strict=True):
+                self.publish(item[0].spec.episode, t, a[0])
 
 
 def action_message(episode: int, agent: int, t: int, action: np.ndarray) -> bytes:

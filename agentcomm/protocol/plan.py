@@ -37,7 +37,8 @@ def plan_episodes(settings: BenchSettings, *, clock: str = "lockstep",
                         method=method, settings=cond.channel.to_dict(),
                         task_params=settings.task_params.get(task, {}),
                         method_params=settings.method_params.get(method, {}),
-                        truth=truth, clock=clock, step_ms=cond.channel.step_ms)
+                        truth=truth, clock=clock, step_ms=cond.channel.step_ms,
+                        policy=settings.policy)
                     out.append(PlannedEpisode(spec, cond, cond.label, e))
     return out
 

@@ -24,8 +24,9 @@ from typing import Any
 import numpy as np
 
 from agentcomm.channel import rules
-from agentcomm.core import Inbox
+from agentcomm.core import Inbox, PolicyInput
 from agentcomm.protocol.lockstep import ENCODING_OF_BITS, EpisodeSpec, ProtocolError
+from agentcomm.tasks.policy import MessageAges
 from agentcomm.wire import Header, encode_data, serial_newer
 
 #: Fraction of the step period after its observation at which an agent acts.
@@ -40,11 +41,13 @@ class RealtimeReceiver:
         self.spec, self.agent, self.rt, self.publish = spec, agent, rt, publish
         self.task = task = spec.task_obj()
         self.method = spec.method_obj()
+        self.policy = spec.policy_obj()
         topo = task.topology
         self.slots = topo.inbox_links[agent]
         self.slot_of = {int(topo.links[li][0]): k for k, li in enumerate(self.slots) if li >= 0}
         self.k = len(self.slots)
         self.state = self.method.init_state(1, 1, self.k, task.dim)
+        self.ages = MessageAges(1, 1, self.k) if self.policy.uses_age else None
         self.seeds = np.array([spec.seed], dtype=np.int64)
         self.agents = np.array([agent], dtype=np.int64)
         self.newest: dict[int, tuple[Header, np.ndarray]] = {}
@@ -86,7 +89,9 @@ class RealtimeReceiver:
         self.newest = {}
         inbox = Inbox(present, stamp, np.zeros_like(present), n, content)
         received = self.method.decode(self.state, inbox, t)
-        action = self.task.act(obs[None, None], received, self.seeds, self.agents, t)
+        age = self.ages.update(inbox, t) if self.ages is not None else None
+        x = PolicyInput(obs[None, None], received, self.seeds, self.agents, t, age)
+        action = self.policy.act(self.task, x)
         self.t = t + 1
         self.publish(self.spec.episode, t, action[0, 0])
 
