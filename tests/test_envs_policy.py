@@ -6,6 +6,7 @@ Needs no pettingzoo: a policy trained in the environments runs in ``bench`` with
 from __future__ import annotations
 
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -65,3 +66,18 @@ def test_bench_cli_runs_a_policy_and_refuses_a_bad_one():
     assert np.isfinite(perf).all()
     bad = runner.invoke(app, args + ["--policy", "nope"])
     assert bad.exit_code == 2 and "unknown policy" in bad.output
+
+
+def test_up_refuses_a_bad_policy_before_starting_anything():
+    bad = CliRunner().invoke(app, ["up", "--task", "nav", "--policy", "fixture_policies:Nope",
+                                   "--no-record"])
+    assert bad.exit_code == 2 and "has no attribute 'Nope'" in " ".join(bad.output.split())
+
+
+def test_parallel_env_without_the_extra_names_it(monkeypatch):
+    monkeypatch.setitem(sys.modules, "pettingzoo", None)  # import pettingzoo now fails
+    monkeypatch.delitem(sys.modules, "agentcomm.envs.parallel", raising=False)
+    from agentcomm.envs import parallel_env
+
+    with pytest.raises(ImportError, match=r"pip install 'agentcomm\[envs\]'"):
+        parallel_env("nav")

@@ -34,9 +34,10 @@ def parallel_env(task: str = "nav", agents: int = 4, **kwargs: Any):
 
 def env(task: str = "nav", agents: int = 4, **kwargs: Any):
     """The same environment as an AEC env (PettingZoo's ``parallel_to_aec``)."""
+    par = parallel_env(task, agents, **kwargs)  # names the extra when pettingzoo is missing
     from pettingzoo.utils.conversions import parallel_to_aec
 
-    return parallel_to_aec(parallel_env(task, agents, **kwargs))
+    return parallel_to_aec(par)
 
 
 __all__ = ["EXTRA_HINT", "ObservationPolicy", "env", "observations", "parallel_env",
