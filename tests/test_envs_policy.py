@@ -81,3 +81,13 @@ def test_parallel_env_without_the_extra_names_it(monkeypatch):
 
     with pytest.raises(ImportError, match=r"pip install 'agentcomm\[envs\]'"):
         parallel_env("nav")
+
+
+@pytest.mark.parametrize("policy, match", [
+    ("fixture_policies:WrongShape", "gives actions of shape (1, 4)"),
+    ("nav_cem_like:Missing", "cannot import module"),
+])
+def test_bench_refuses_a_policy_that_cannot_act_in_the_task(policy, match):
+    bad = CliRunner().invoke(app, ["bench", "--task", "nav", "--episodes", "2",
+                                   "--policy", policy])
+    assert bad.exit_code == 2 and match in " ".join(bad.output.split())

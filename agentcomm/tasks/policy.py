@@ -57,6 +57,28 @@ def make_policy(spec: str) -> Policy:
     return obj
 
 
+def probe_policy(policy: Policy, task: Task) -> None:
+    """Let ``policy`` act once at step 0 of ``task`` (nothing received yet) and check the action
+    layout, so that a policy made for another task fails before a run, not in its middle.
+    Raises ValueError naming the policy and the task (``check_policy`` checks much more)."""
+    seeds = np.array([42], dtype=np.int64)
+    world = task.reset(seeds)
+    obs = task.observe(world, 0)
+    received = np.zeros((1, task.n_agents, task.dim), np.float32)
+    agents = np.arange(task.n_agents)
+    slots = task.topology.inbox_links.shape[1]
+    age = np.full((1, task.n_agents, slots), -1, np.int64) if policy.uses_age else None
+    want = task.act(obs, received, seeds, agents, 0)
+    try:
+        got = np.asarray(policy.act(task, PolicyInput(obs, received, seeds, agents, 0, age)))
+    except Exception as exc:  # noqa: BLE001 - any failure of user code is reported as such
+        raise ValueError(f"policy {policy.name!r} cannot act in task {task.name!r}: "
+                         f"{type(exc).__name__}: {exc}") from exc
+    if got.shape != want.shape:
+        raise ValueError(f"policy {policy.name!r} gives actions of shape {got.shape} in task "
+                         f"{task.name!r}, which needs {want.shape}: is it made for this task?")
+
+
 class MessageAges:
     """Per receiver and incoming link, the age of the newest message handed so far.
 
@@ -77,4 +99,4 @@ class MessageAges:
         return np.where(self.has, serial_age(step % 65536, self.stamp), -1).astype(np.int64)
 
 
-__all__ = ["POLICIES", "MessageAges", "Scripted", "make_policy"]
+__all__ = ["POLICIES", "MessageAges", "Scripted", "make_policy", "probe_policy"]
