@@ -15,12 +15,13 @@ from typing import Any
 import numpy as np
 
 from agentcomm.bench.runner import BatchResult
-from agentcomm.core import Method, Task
+from agentcomm.core import Method, Policy, Task
 from agentcomm.methods import make_method
 from agentcomm.record.reader import Episode, Recording
 from agentcomm.record.trace import Decisions, TraceChannel, realtime_arrivals, run_episodes
 from agentcomm.settings import ChannelSettings
 from agentcomm.tasks import make_task
+from agentcomm.tasks.policy import make_policy
 
 #: Scores agree when equal to this absolute tolerance (they are sums of exact fractions).
 TOLERANCE = 1e-9
@@ -40,6 +41,7 @@ class Group:
     episodes: list[int]
     seeds: list[int]
     settings: list[ChannelSettings]
+    policy: Policy | None = None  # the recorded --policy (issue 17); None: scripted
     result: BatchResult | None = None
     from_log: int = 0
 
@@ -100,7 +102,7 @@ def build_groups(rec: Recording, method: str | None = None,
             skipped[eid] = "episode start lacks the channel settings"
             continue
         m = st.get("method") or {}
-        key = json.dumps([st.get("task"), m], sort_keys=True)
+        key = json.dumps([st.get("task"), m, st.get("policy", "scripted")], sort_keys=True)
         g = groups.get(key)
         if g is None:
             try:
@@ -112,10 +114,11 @@ def build_groups(rec: Recording, method: str | None = None,
                     meth = make_method(m["name"], **m.get("params", {}))
                 else:
                     meth = make_method(method, **(params or {}))
+                pol = make_policy(st.get("policy", "scripted"))
             except (ReplayError, ValueError, TypeError) as exc:
                 skipped[eid] = str(exc)
                 continue
-            g = groups[key] = Group(task, meth, rec_name, [], [], [])
+            g = groups[key] = Group(task, meth, rec_name, [], [], [], pol)
         ch = ChannelSettings.from_dict(st["channel"])
         unsupported = _not_replayable(ch)
         if unsupported:
@@ -155,7 +158,7 @@ def run_group(g: Group, rec: Recording, *, trace: bool = False) -> BatchResult:
                            method.copies, task.dim, decisions)
     g.from_log = channel.from_log
     g.result = run_episodes(task, method, g.settings, g.seeds, channel=channel, trace=trace,
-                            episodes=g.episodes)
+                            episodes=g.episodes, policy=g.policy)
     return g.result
 
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from agentcomm.bench.runner import BatchResult, StepView, run_batch
 from agentcomm.channel import Channel, rules
-from agentcomm.core import Method, Task, Topology
+from agentcomm.core import Method, Policy, Task, Topology
 from agentcomm.record import schemas as S
 from agentcomm.record.writer import START_STEP, Recorder
 from agentcomm.settings import ChannelSettings
@@ -73,7 +73,7 @@ class _Row:
 def run_episodes(task: Task, method: Method, settings: Sequence[ChannelSettings],
                  seeds: Sequence[int] | np.ndarray, *, channel: Channel | None = None,
                  observer: Any = None, episodes: Sequence[int] | None = None,
-                 trace: bool = False, run: str = RUN) -> BatchResult:
+                 trace: bool = False, run: str = RUN, policy: Policy | None = None) -> BatchResult:
     """:func:`run_batch` with the proxy's observer hooks for every episode (episode ids default
     to 0..E-1); ``channel`` may be a :class:`TraceChannel`."""
     seeds = np.asarray(seeds, dtype=np.int64)
@@ -98,7 +98,7 @@ def run_episodes(task: Task, method: Method, settings: Sequence[ChannelSettings]
                     observer.on_truth(ep, s.t, truth_of(task, s.world, s.obs, s.actions, i, s.t))
 
     result = run_batch(task, method, settings, seeds, trace=trace, channel=channel,
-                       on_step=on_step)
+                       on_step=on_step, policy=policy)
     if observer is not None:
         for i in range(e):
             observer.on_episode_end(ids[i], {k: float(v[i]) for k, v in result.scores.items()},

@@ -108,7 +108,7 @@ def _spec_dict(spec: dict[str, Any]) -> dict[str, Any]:
     out = {"task": {"name": spec["task"], "settings": task_settings},
            "method": {"name": spec["method"], "params": spec.get("method_params") or {}},
            "channel": ChannelSettings.from_dict(spec["settings"]).to_dict()}
-    for k in ("clock", "step_ms", "truth"):
+    for k in ("clock", "step_ms", "truth", "policy"):  # policy: issue 17
         if k in spec:
             out[k] = spec[k]
     return out

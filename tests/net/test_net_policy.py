@@ -37,3 +37,38 @@ def test_up_with_a_policy_equals_bench_with_it(policy, monkeypatch, no_orphans) 
     scripted = run_bench(BenchSettings(**{**ref.__dict__, "policy": "scripted"}))
     assert [r["performance"] for r in doc["episodes"]] != \
         [r.performance for r in scripted.episodes]
+
+
+def test_a_recording_of_up_with_a_policy_replays_with_it(tmp_path, monkeypatch,
+                                                         no_orphans) -> None:
+    """The policy is in each episode's recorded start, so replay acts with it too."""
+    import os
+    import subprocess
+    import sys
+
+    from typer.testing import CliRunner
+
+    from agentcomm.cli import app
+    from agentcomm.record.reader import Recording
+
+    monkeypatch.setenv("PYTHONPATH", f"{SUPPORT}:{Path(__file__).resolve().parents[2]}")
+    proc = subprocess.run(
+        [sys.executable, "-m", "agentcomm.cli", "up", "--run", "poltest", "--task", "search",
+         "--method", "full", "--loss", "0.4", "--episodes", "2", "--concurrency", "2",
+         "--policy", "fixture_policies:StaleAware"],
+        capture_output=True, text=True, timeout=180, cwd=tmp_path,
+        env={**os.environ, "COLUMNS": "200"})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    path = tmp_path / "runs" / "poltest.mcap"
+    rec = Recording.load(path)
+    assert {ep.start.get("policy") for ep in rec.episodes.values()} == \
+        {"fixture_policies:StaleAware"}
+    res = CliRunner().invoke(app, ["replay", str(path), "--json"])
+    assert res.exit_code == 0, res.output
+    eps = json.loads(res.stdout)["episodes"]
+    assert len(eps) == 4 and all(e["match"] for e in eps)
+    # ... and the policy mattered: the scripted one scores otherwise on these episodes
+    scripted = run_bench(BenchSettings(tasks=("search",), methods=("full",),
+                                       channel=ChannelSettings(loss=0.4), episodes=2))
+    assert sorted(ep.end["scores"]["performance"] for ep in rec.episodes.values()) != \
+        sorted(r.performance for r in scripted.episodes)
