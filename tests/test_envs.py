@@ -213,3 +213,17 @@ def test_missing_actions_are_refused():
     env.reset(seed=1)
     with pytest.raises(ValueError, match="agent_1"):
         env.step({"agent_0": 0})
+
+
+@pytest.mark.parametrize("task", ["cp", "nav"])
+@pytest.mark.parametrize("models", [
+    {"jitter_ms": 30.0, "duplicate": 0.2, "reorder": 0.1}, {"ber": 0.001},
+    {"rate_bps": 200_000.0, "queue_bytes": 20_000}, {"gemodel": (0.1, 0.3, 1.0, 0.0)},
+], ids=["jitter-duplicate-reorder", "ber", "queue", "gemodel"])
+def test_the_env_reproduces_bench_under_the_further_channel_models(task, models):
+    env = parallel_env(task, method="resilient", **models)
+    ref = run_batch(make_task(task), make_method("resilient"), [ChannelSettings(**models)] * 2,
+                    np.array(SEEDS[:2])).scores["performance"]
+    got = [_play(env, s, lambda e, _o: e.policy_actions(Scripted()))[1]["performance"]
+           for s in SEEDS[:2]]
+    assert got == list(ref)
