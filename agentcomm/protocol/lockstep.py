@@ -115,7 +115,9 @@ class EpisodeSpec:
         if header.sender != ENVIRONMENT:
             raise WireError(f"start from node {header.sender}, not from the environment")
         spec = EpisodeSpec.from_body(body)
-        spec.task_obj(), spec.method_obj(), spec.policy_obj(), spec.channel_settings  # noqa: B018
+        spec.task_obj(), spec.method_obj(), spec.channel_settings  # noqa: B018 - validate
+        if not isinstance(spec.policy, str):  # built by the agents only (their hosts have it)
+            raise WireError(f"episode start names policy {spec.policy!r}, not a string")
         return spec
 
     @property

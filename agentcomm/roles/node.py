@@ -87,6 +87,12 @@ class Node:
         if sources_for(topo, self.node):
             self.senders[ep] = SenderEpisode(spec, self.node)
         if self.node != COORDINATOR:
+            try:
+                spec.policy_obj()  # issue 17: the agents act with it, so they must have it
+            except ValueError as exc:
+                self.rt.fail(ProtocolError(f"episode {ep}: {self.rt.config.label} cannot load "
+                                           f"--policy {spec.policy}: {exc}"))
+                return
             if not 0 <= self.node < topo.n_agents:
                 self.rt.fail(ProtocolError(f"agent {self.node} started but episode {ep} has "
                                            f"{topo.n_agents} agents (ids 0..{topo.n_agents-1})"))

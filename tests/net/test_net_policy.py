@@ -5,6 +5,7 @@ message ages included."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -72,3 +73,30 @@ def test_a_recording_of_up_with_a_policy_replays_with_it(tmp_path, monkeypatch,
                                        channel=ChannelSettings(loss=0.4), episodes=2))
     assert sorted(ep.end["scores"]["performance"] for ep in rec.episodes.values()) != \
         sorted(r.performance for r in scripted.episodes)
+
+
+def test_an_agent_that_cannot_load_the_policy_stops_the_run_naming_it(monkeypatch,
+                                                                      no_orphans) -> None:
+    """The policy is importable where ``up`` runs but not in the agent processes (a LAN host
+    without the user's package): the run stops at once, and the agent's log says why."""
+    import shutil
+    import tempfile
+    import uuid
+
+    from typer.testing import CliRunner
+
+    from agentcomm.cli import app
+
+    monkeypatch.delenv("PYTHONPATH", raising=False)  # tests/support is on this sys.path only
+    run = f"polmissing{uuid.uuid4().hex[:8]}"
+    res = CliRunner().invoke(app, ["up", "--task", "nav", "--episodes", "1", "--no-record",
+                                   "--run", run, "--policy", "fixture_policies:TowardOrStay"])
+    logs = list(Path(tempfile.gettempdir()).glob(f"agentcomm-{run}-*"))
+    try:
+        assert res.exit_code != 0
+        assert re.search(r"agent \d+ \(pid \d+\) is gone", " ".join(res.output.split()))
+        agent_logs = " ".join(p.read_text() for p in logs[0].glob("agent-*.log"))
+        assert "cannot load --policy fixture_policies:TowardOrStay" in agent_logs, agent_logs
+    finally:
+        for d in logs:
+            shutil.rmtree(d, ignore_errors=True)
