@@ -151,20 +151,21 @@ def unused_traces(channel: ChannelSettings, tasks: Sequence[str], n_agents: int)
 def settings(*, task: Names = "all", method: Names = "all", sweep: Names | None = None,
              episodes: int = 30, seed: int = 42, agents: int = 4,
              param: Iterable[str] | Mapping[str, Mapping[str, Any]] | None = None,
-             **channel: Any) -> BenchSettings:
+             policy: str = "scripted", **channel: Any) -> BenchSettings:
     """Validated settings of a run, exactly as the CLI builds them (raises
     :class:`SettingsError` naming the option and the fix).
 
     Names resolve ``all``; every method is built once with its parameters, so a bad name or
     parameter, or a user method whose ``__init__`` raises, fails here before any work; a
-    ``param`` for a method that does not run is refused.
+    ``param`` for a method that does not run is refused.  ``policy`` (issue 17) is loaded
+    and acts once in every task, so a policy that cannot act there fails here too.
     """
     swept = expand(_names(sweep), ALL_DIMENSIONS, "sweep dimension")
     result = BenchSettings(
         tasks=expand(_names(task), ALL_TASKS, "task"),
         methods=expand(_names(method), ALL_METHODS, "method", allow_custom=True),
         sweep=swept, channel=channel_settings(swept, **channel), episodes=episodes, seed=seed,
-        n_agents=agents, method_params=method_params(param))
+        n_agents=agents, method_params=method_params(param), policy=policy)
     unknown = set(result.method_params) - set(result.methods)
     if unknown:
         raise SettingsError(f"--param names method(s) {', '.join(sorted(unknown))} that are not "
@@ -172,6 +173,12 @@ def settings(*, task: Names = "all", method: Names = "all", sweep: Names | None 
     from agentcomm.methods import make_method
     for m in result.methods:
         make_method(m, **result.method_params.get(m, {}))
+    # issue 17: the policy acts once in each task, so one made for another task fails here
+    from agentcomm.tasks import make_task
+    from agentcomm.tasks.policy import make_policy, probe_policy
+    pol = make_policy(policy)
+    for t in result.tasks:
+        probe_policy(pol, make_task(t, n_agents=result.n_agents))
     return result
 
 

@@ -205,6 +205,10 @@ class RunFlags:
         (), "--param", typ=list[str] | None, panel=RUN_PANEL,
         help="method parameter METHOD.KEY=VALUE, e.g. resilient.lambda=0.5 (repeatable)",
         show_default="none")
+    policy: str = option(
+        "scripted", "--policy", typ=str, panel=RUN_PANEL,
+        help="how the agents act: scripted (each task's own rule) or package.module:Class "
+             "(docs/learning.md)")
     given: frozenset[str] = field(default=frozenset(), metadata={"option": None})
 
     def values(self) -> dict[str, Any]:
