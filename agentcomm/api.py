@@ -320,8 +320,9 @@ class Results:
 def bench(settings_: BenchSettings | None = None, /, **options: Any) -> Results:
     """Run the benchmark in process, like ``agentcomm bench``: give a :class:`BenchSettings`,
     or the options of :func:`settings` (``task``, ``method``, ``sweep``, ``episodes``,
-    ``seed``, ``agents``, ``param`` and the impairments ``latency_ms``, ``loss``, ``burst``,
-    ``bandwidth``, ``budget``, ``async_steps``, ``stale_steps``, ``conflict``, ``step_ms``)."""
+    ``seed``, ``agents``, ``param``, ``policy`` and the impairments ``latency_ms``, ``loss``,
+    ``burst``, ``bandwidth``, ``budget``, ``async_steps``, ``stale_steps``, ``conflict``,
+    ``step_ms``)."""
     if settings_ is not None and options:
         raise TypeError("give either a BenchSettings or options, not both")
     return Results(run_bench(settings_ if settings_ is not None else settings(**options)))

@@ -91,3 +91,17 @@ def test_bench_refuses_a_policy_that_cannot_act_in_the_task(policy, match):
     bad = CliRunner().invoke(app, ["bench", "--task", "nav", "--episodes", "2",
                                    "--policy", policy])
     assert bad.exit_code == 2 and match in " ".join(bad.output.split())
+
+
+def test_the_python_api_takes_the_policy_like_the_cli():
+    from agentcomm import api
+
+    got = api.bench(task="nav", method="full", loss=0.4, episodes=2,
+                    policy="fixture_policies:TowardOrStay")
+    ref = run_bench(BenchSettings(tasks=("nav",), methods=("full",), episodes=2,
+                                  channel=got.settings.channel,
+                                  policy="fixture_policies:TowardOrStay"))
+    assert got.settings.policy == "fixture_policies:TowardOrStay"
+    assert [r.performance for r in got.raw.episodes] == [r.performance for r in ref.episodes]
+    with pytest.raises(ValueError, match="gives actions of shape"):
+        api.settings(task="cp", policy="fixture_policies:WrongShape")
