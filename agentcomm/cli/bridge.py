@@ -173,21 +173,58 @@ def bridge(
         side_a=Side("a", Endpoints(mode="client", connect=(side_a,)), namespace_a),
         side_b=Side("b", Endpoints(mode="client", connect=(side_b,)), namespace_b),
         keyexprs=keys, directions=dirs, groups=tuple(groups), seed=seed, unmatched=unmatched,
-        record=str(record) if record else None, record_payload=record_payload,
-        duration_s=duration, queries=not no_queries, liveliness=not no_liveliness,
-        run={"side_a": side_a, "side_b": side_b, "namespace_a": namespace_a,
-             "namespace_b": namespace_b, "keys": list(keys), "directions": list(dirs),
-             "seed": seed, "unmatched": unmatched,
-             "groups": [{"keyexpr": g.keyexpr, "channel": g.channel.to_dict()}
-                        for g in groups]})
+        record_payload=record_payload, duration_s=duration, queries=not no_queries,
+        liveliness=not no_liveliness)
+    meta = {"side_a": side_a, "side_b": side_b, "namespace_a": namespace_a,
+            "namespace_b": namespace_b, "keys": list(keys), "directions": list(dirs),
+            "seed": seed, "unmatched": unmatched,
+            "groups": [{"keyexpr": g.keyexpr, "channel": g.channel.to_dict()} for g in groups]}
+    recorder = None
+    if record is not None:
+        from agentcomm.record.bridge import BridgeRecorder
+        try:
+            recorder = BridgeRecorder(record, meta, payload=record_payload)
+        except OSError as exc:
+            fail(f"--record {record}: cannot write it ({exc.strerror}); choose another path")
     try:
-        counts = run(cfg)
+        counts = run(cfg, recorder=recorder)
     except NetError as exc:
+        if recorder is not None:
+            recorder.close({"error": str(exc)})
         fail(str(exc))
     if as_json:
         sys.stdout.write(json.dumps(counts) + "\n")
     else:
         logging.getLogger(__name__).info("bridge stopped: %s", counts)
+
+
+def info(path: Path, as_json: bool) -> None:
+    """``agentcomm info`` of a bridge recording: per direction and key, samples seen,
+    delivered, dropped by reason, planned and measured delays (ms)."""
+    from rich.table import Table
+
+    from agentcomm.cli.output import out
+    from agentcomm.record.bridge import key_stats
+    rows = key_stats(path)
+    if as_json:
+        sys.stdout.write(json.dumps({"file": str(path), "mode": "bridge", "keys": rows}) + "\n")
+        return
+    t = Table(title=f"bridge recording {path}: per key")
+    for c in ("direction", "key", "sent", "delivered", "dropped", "loss %", "delay p50 ms",
+              "delay p95 ms", "measured p50 ms", "measured p95 ms"):
+        t.add_column(c, justify="left" if c in ("direction", "key", "dropped") else "right")
+    for r in rows:
+        drops = sum(r["dropped"].values())
+        p, m = r["planned_ms"] or {}, r["measured_ms"] or {}
+        t.add_row(r["direction"], r["key"], str(r["sent"]), str(r["delivered"]),
+                  ", ".join(f"{k} {v}" for k, v in sorted(r["dropped"].items())) or "0",
+                  f"{100.0 * drops / r['sent']:.1f}", _ms(p.get("p50")), _ms(p.get("p95")),
+                  _ms(m.get("p50")), _ms(m.get("p95")))
+    out.print(t)
+
+
+def _ms(v: float | None) -> str:
+    return "" if v is None else f"{v:.1f}"
 
 
 def register(app: typer.Typer) -> None:

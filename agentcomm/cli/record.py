@@ -59,8 +59,13 @@ def info(path: File, as_json: Json = False) -> None:
     Duration, start and end, messages per channel, per link the copies sent, delivered and
     dropped by reason, delay percentiles, settings, and every episode with its results.
     """
+    # --- bridge recordings (issue 18): their own per-key summary ---
+    from agentcomm.record.bridge import is_bridge_recording
     from agentcomm.record.stats import summary
-
+    if is_bridge_recording(path):
+        from agentcomm.cli.bridge import info as bridge_info
+        return bridge_info(path, as_json)
+    # --- end bridge recordings ---
     rec = _load(path, quiet=as_json)
     doc = summary(rec)
     from agentcomm.record.rejections import recorded_rejections

@@ -14,8 +14,8 @@ import signal
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, Protocol
 
 from agentcomm.protocol.relay import A_TO_B, B_TO_A, Relay, RuleGroup
 from agentcomm.transport.link import BridgeLink, Side, keyexpr_matches
@@ -37,22 +37,26 @@ class BridgeConfig:
     groups: tuple[RuleGroup, ...] = ()
     seed: int = 0
     unmatched: str = "pass"
-    record: str | None = None
-    record_payload: bool = False
+    record_payload: bool = False       # keep payload bytes for the recorder
     duration_s: float = 0.0            # 0: until stopped
     queries: bool = True
     liveliness: bool = True
-    run: dict[str, Any] = field(default_factory=dict)  # what the recording's metadata holds
+
+
+class Observer(Protocol):
+    """What sees every sample (the recorder, record/bridge.py, injected by the command)."""
+
+    def on_forward(self, forwarded: Any) -> None: ...
+
+    def close(self, summary: dict[str, Any] | None = None) -> None: ...
 
 
 def run(cfg: BridgeConfig, stop: threading.Event | None = None,
-        ready: Callable[[], None] | None = None) -> dict[str, Any]:
-    """Run one bridge; returns its counters (samples forwarded and dropped, queries, ...)."""
+        ready: Callable[[], None] | None = None,
+        recorder: Observer | None = None) -> dict[str, Any]:
+    """Run one bridge; returns its counters (samples forwarded and dropped, queries, ...).
+    ``recorder`` is closed with the counters when the bridge stops."""
     stop = stop or threading.Event()
-    recorder = None
-    if cfg.record:
-        from agentcomm.record.bridge import BridgeRecorder
-        recorder = BridgeRecorder(cfg.record, cfg.run, payload=cfg.record_payload)
     relay = Relay(cfg.groups, cfg.seed, keyexpr_matches, time.monotonic, cfg.unmatched)
     old = _install_signals(stop)
     link = None
