@@ -161,9 +161,8 @@ def bridge(
     if side_a == side_b:
         na, nb = (namespace_a or "").strip("/"), (namespace_b or "").strip("/")
         if not na or not nb or na == nb or na.startswith(nb + "/") or nb.startswith(na + "/"):
-            fail("--side-a and --side-b are the same router: give each side its own "
-                 "--namespace-a/--namespace-b (neither inside the other), or the bridge would "
-                 "hear what it forwards")
+            fail("--side-a and --side-b are one router: give each side a namespace "
+                 "(--namespace-a/-b)")
     try:
         keys = tuple(check_keyexpr(k, "--key") for k in (key or ["**"]))
     except NetError as exc:

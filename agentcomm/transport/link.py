@@ -153,6 +153,7 @@ class BridgeLink:
         self._decls: list = []
         self._tokens: dict[tuple[str, str], object] = {}
         self.counts = {"forwarded": 0, "dropped": 0, "queries": 0, "replies": 0, "tokens": 0}
+        self._count_lock = threading.Lock()
         try:
             self.sessions["a"] = a.open()
             self.sessions["b"] = b.open()
@@ -172,7 +173,7 @@ class BridgeLink:
             allowed_origin=zenoh.Locality.REMOTE))
         if queries:
             self._decls.append(s.declare_queryable(
-                ke, lambda query: self._on_query(dst, query),
+                ke, lambda query: self._query_thread(dst, query),
                 allowed_origin=zenoh.Locality.REMOTE))
         if liveliness:
             self._decls.append(s.liveliness().declare_subscriber(
@@ -193,7 +194,7 @@ class BridgeLink:
         enc = str(sample.encoding)
         keep = payload if self.keep_payload else None
         if not d.delivered:
-            self.counts["dropped"] += 1
+            self._count("dropped")
             self._record(Forwarded(d, kind, enc, arrived_ns, None, keep))
             return
         attachment = sample.attachment.to_bytes() if sample.attachment is not None else None
@@ -209,13 +210,17 @@ class BridgeLink:
             else:
                 session.put(key, payload, encoding=sample.encoding, attachment=attachment,
                             **qos)
-            self.counts["forwarded"] += 1
+            self._count("forwarded")
             self._record(Forwarded(d, kind, enc, arrived_ns, time.time_ns(), keep))
 
         if d.delay_ms <= 0:
             send()
         else:
             self._sched.at(arrived + d.delay_ms / 1000.0, send)
+
+    def _count(self, what: str) -> None:
+        with self._count_lock:
+            self.counts[what] += 1
 
     def _record(self, f: Forwarded) -> None:
         if self.on_forward is not None:
@@ -226,13 +231,16 @@ class BridgeLink:
 
     # --- queries -----------------------------------------------------------------------------
 
+    def _query_thread(self, dst: str, query: zenoh.Query) -> None:
+        # The replies can take up to QUERY_TIMEOUT_S: never block Zenoh's callback thread.
+        threading.Thread(target=self._on_query, args=(dst, query), name="bridge-get",
+                         daemon=True).start()
+
     def _on_query(self, dst: str, query: zenoh.Query) -> None:
         if self._closed:
             return
-        self.counts["queries"] += 1
+        self._count("queries")
         kw: dict = {"timeout": QUERY_TIMEOUT_S, "allowed_destination": zenoh.Locality.REMOTE}
-        if query.parameters:
-            kw["parameters"] = str(query.parameters)
         if query.payload is not None:
             kw["payload"] = query.payload.to_bytes()
             if query.encoding is not None:
@@ -240,7 +248,7 @@ class BridgeLink:
         if query.attachment is not None:
             kw["attachment"] = query.attachment.to_bytes()
         try:
-            replies = self.sessions[dst].get(query.key_expr, **kw)
+            replies = self.sessions[dst].get(query.selector, **kw)
             for reply in replies:
                 ok = reply.ok
                 if ok is not None:
@@ -252,7 +260,7 @@ class BridgeLink:
                                     attachment=att)
                 else:
                     query.reply_err(reply.err.payload.to_bytes(), encoding=reply.err.encoding)
-                self.counts["replies"] += 1
+                self._count("replies")
         except zenoh.ZError as exc:
             log.warning("bridge: forwarding a get on %s failed: %s", query.key_expr, exc)
         finally:

@@ -26,6 +26,31 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+_LEFT: dict[int, bytes] = {}  # bytes read past a line, per pipe fd
+
+
+def _readline(stream, timeout: float) -> str:
+    """One line of a child's (binary) pipe, or "" if none comes within ``timeout`` seconds;
+    what was read past the line is kept for the next call and for :meth:`Procs.result`."""
+    import select
+    fd = stream.fileno()
+    buf = _LEFT.pop(fd, b"")
+    deadline = time.monotonic() + timeout
+    while b"\n" not in buf:
+        left = deadline - time.monotonic()
+        if left <= 0 or not select.select([fd], [], [], left)[0]:
+            _LEFT[fd] = buf
+            return ""
+        chunk = os.read(fd, 65536)
+        if not chunk:
+            _LEFT[fd] = buf
+            return ""
+        buf += chunk
+    line, rest = buf.split(b"\n", 1)
+    _LEFT[fd] = rest
+    return line.decode(errors="replace") + "\n"
+
+
 class Procs:
     """Processes started by one test, all ended (by pid) on exit."""
 
@@ -51,50 +76,69 @@ class Procs:
 
     def start(self, args: list[str], ready: bool = True) -> subprocess.Popen:
         p = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True,
+                             stderr=subprocess.PIPE,
                              env={**os.environ, "COLUMNS": "200"})
         self.procs.append(p)
         if ready:
-            deadline = time.monotonic() + READY_TIMEOUT
-            line = p.stdout.readline()  # the app prints "ready" first
-            if line.strip() != "ready" or time.monotonic() > deadline:
-                raise AssertionError(f"{args[2:4]} did not start: {line!r} "
-                                     f"{p.stderr.read()[-2000:] if p.poll() is not None else ''}")
+            self.wait_ready(p)
         return p
 
     def app(self, *args: str, ready: bool = True) -> subprocess.Popen:
         return self.start([sys.executable, APPS, *args], ready=ready)
 
     def router(self) -> str:
-        port = free_port()
-        self.app("router", str(port))
-        return f"tcp/127.0.0.1:{port}"
+        return self.routers(1)[0]
 
-    def bridge(self, *args: str) -> subprocess.Popen:
+    def routers(self, n: int) -> list[str]:
+        """``n`` routers on free loopback ports, started together (start-up is slow on a
+        loaded host), each ready when this returns."""
+        ports = [free_port() for _ in range(n)]
+        procs = [self.app("router", str(port), ready=False) for port in ports]
+        for p in procs:
+            self.wait_ready(p)
+        return [f"tcp/127.0.0.1:{port}" for port in ports]
+
+    @staticmethod
+    def wait_ready(p: subprocess.Popen) -> None:
+        line = _readline(p.stdout, READY_TIMEOUT)  # an app prints "ready" first
+        if line.strip() != "ready":
+            err = p.stderr.read().decode(errors="replace")[-2000:] if p.poll() is not None else ""
+            raise AssertionError(f"{p.args[2:4]} did not start: {line!r} {err}")
+
+    def bridge(self, *args: str, ready: bool = True) -> subprocess.Popen:
         """``agentcomm bridge ARGS --json``; ready once it logs ``bridge ready``."""
         p = self.start([sys.executable, "-m", "agentcomm.cli", "bridge", *args, "--json"],
                        ready=False)
+        if ready:
+            self.bridge_ready(p)
+        return p
+
+    @staticmethod
+    def bridge_ready(p: subprocess.Popen) -> None:
         deadline = time.monotonic() + READY_TIMEOUT
         seen = []
         while time.monotonic() < deadline:
-            line = p.stderr.readline()
+            line = _readline(p.stderr, max(0.0, deadline - time.monotonic()))
             if not line:
                 break
             seen.append(line)
             if "bridge ready" in line:
-                return p
+                return
         raise AssertionError(f"bridge did not start: {''.join(seen)[-3000:]}")
 
     @staticmethod
     def result(p: subprocess.Popen, timeout: float = 60.0) -> dict:
         """The JSON document an app prints at its end."""
+        fds = p.stdout.fileno(), p.stderr.fileno()
         try:
-            out, err = p.communicate(timeout=timeout)
+            out_b, err_b = p.communicate(timeout=timeout)
         except subprocess.TimeoutExpired:
             p.kill()
-            out, err = p.communicate(timeout=5)
-            raise AssertionError(f"{p.args[2:4]} did not finish in {timeout} s: {err[-2000:]}"
-                                 ) from None
+            _, err_b = p.communicate(timeout=5)
+            raise AssertionError(f"{p.args[2:4]} did not finish in {timeout} s: "
+                                 f"{err_b.decode(errors='replace')[-2000:]}") from None
+        out = (_LEFT.pop(fds[0], b"") + out_b).decode(errors="replace")
+        err = (_LEFT.pop(fds[1], b"") + err_b).decode(errors="replace")
         lines = [ln for ln in out.splitlines() if ln.strip().startswith("{")]
         if p.returncode != 0 or not lines:
             raise AssertionError(f"{p.args[2:4]} failed ({p.returncode}): {err[-2000:]}")

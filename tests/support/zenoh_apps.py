@@ -66,7 +66,7 @@ def sub(a: argparse.Namespace) -> None:
     def on(sample: zenoh.Sample) -> None:
         now = time.time_ns()
         key = str(sample.key_expr)
-        if key == DONE:
+        if key == DONE or key.endswith("/" + DONE):  # also seen through a namespace
             done.set()
             return
         raw = sample.payload.to_bytes()

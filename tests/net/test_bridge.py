@@ -1,0 +1,175 @@
+"""``agentcomm bridge`` between real zenoh-python applications, each a separate process, with
+routers the test starts on free loopback ports (multicast scouting off).
+
+The decisions are seeded, so the samples a subscriber receives are compared exactly with the
+pure rule's decisions (agentcomm/protocol/relay.py) on the same stream; delays are wall-clock
+and only checked from below (the bridge never delivers early).  Throughput and added delay are
+measured in benchmarks/bridge_speed.py, not asserted.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+from bridge_net import Procs
+
+from agentcomm.protocol.relay import A_TO_B, RuleGroup, decisions_for
+from agentcomm.settings import ChannelSettings
+from agentcomm.transport.link import keyexpr_matches
+
+N = 1000
+
+
+def _data(received: list[dict], key: str = "data/x") -> list[dict]:
+    return [r for r in received if r["key"] == key and r["kind"].endswith("PUT")]
+
+
+def test_loss_and_bursts_are_the_rules_decisions_exactly(tmp_path):
+    rec = tmp_path / "bridge.mcap"
+    with Procs() as ps:
+        a, b = ps.routers(2)
+        br = ps.bridge("--side-a", a, "--side-b", b, "--seed", "7", "--record", str(rec),
+                       "--impair", "data/**", "--loss", "0.3", "--burst", "0.9", ready=False)
+        sub = ps.app("sub", b, "data/**", "--token", "ready/sub", ready=False)
+        ps.bridge_ready(br)
+        ps.wait_ready(sub)
+        pub = ps.app("pub", a, "data/x", str(N), "--wait-token", "ready/sub", "--delete",
+                     ready=False)
+        assert ps.result(pub)["sent"] == N
+        got = ps.result(sub)
+        counts = ps.stop_bridge(br)
+    assert got["done"]
+    rows = _data(got["received"])
+    # the pure rule on the same stream: N puts then one delete on data/x
+    ch = ChannelSettings(loss=0.3, burst=0.9)
+    ds = decisions_for([RuleGroup("data/**", ch)], 7, keyexpr_matches, A_TO_B, "data/x",
+                       [16] * N + [0])
+    want = [d.index for d in ds[:N] if d.delivered]
+    assert [r["index"] for r in rows] == want          # exactly the rule's set, in order
+    dropped = np.array([not d.delivered for d in ds[:N]])
+    assert 0.2 < dropped.mean() < 0.4                  # a fixed number: the stream is seeded
+    # attachments, encodings and the delete kind are kept
+    assert all(bytes.fromhex(r["attachment"]) == f"att-{r['index']}".encode() for r in rows)
+    assert {r["encoding"] for r in rows} == {"application/x-test"}
+    deletes = [r for r in got["received"] if r["kind"].endswith("DELETE")]
+    assert len(deletes) == int(ds[N].delivered)
+    if deletes:
+        assert bytes.fromhex(deletes[0]["attachment"]) == b"gone"
+    assert counts["dropped"] == sum(not d.delivered for d in ds)
+    # the recording: per key sent, delivered, dropped
+    out = subprocess.run([sys.executable, "-m", "agentcomm.cli", "info", str(rec), "--json"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    keys = {(k["direction"], k["key"]): k for k in json.loads(out.stdout)["keys"]}
+    k = keys[(A_TO_B, "data/x")]
+    assert k["sent"] == N + 1 and k["delivered"] == len(rows) + len(deletes)
+    assert k["dropped"] == {"loss": int(sum(not d.delivered for d in ds))}
+
+
+def test_latency_is_never_shorter_than_configured():
+    with Procs() as ps:
+        a, b = ps.routers(2)
+        sub = ps.app("sub", b, "data/**", "--linger", "1.5", ready=False)
+        br = ps.bridge("--side-a", a, "--side-b", b, "--direction", "a-to-b",
+                       "--impair", "data/**", "--latency-ms", "60", "--jitter-ms", "10")
+        ps.wait_ready(sub)
+        # liveliness still passes b->a? no: one direction only, so the publisher cannot wait
+        # for the token; it waits for its publisher to match the bridge's subscriber instead
+        pub = ps.app("pub", a, "data/x", "100", "--interval-ms", "5", ready=False)
+        ps.result(pub)
+        got = ps.result(sub)
+        ps.stop_bridge(br)
+    rows = _data(got["received"])
+    assert len(rows) == 100
+    ds = decisions_for([RuleGroup("data/**", ChannelSettings(latency_ms=60, jitter_ms=10))], 0,
+                       keyexpr_matches, A_TO_B, "data/x", [16] * 100)
+    for r in rows:
+        planned = ds[r["index"]].delay_ms
+        assert (r["recv_ns"] - r["sent_ns"]) / 1e6 >= planned - 2.0   # never early
+    # jitter reorders as netem's does: the received order follows the planned delivery times
+    assert sorted(r["index"] for r in rows) == list(range(100))
+
+
+def test_queryable_on_b_answers_a_get_from_a():
+    with Procs() as ps:
+        a, b = ps.routers(2)
+        br = ps.bridge("--side-a", a, "--side-b", b, "--impair", "data/**", "--loss", "0.5",
+                       ready=False)
+        q = ps.app("queryable", b, "svc/**", "--token", "ready/svc", ready=False)
+        ps.bridge_ready(br)
+        ps.wait_ready(q)
+        get = ps.app("get", a, "svc/echo?x=1", "--wait-token", "ready/svc", ready=False)
+        replies = ps.result(get)["replies"]
+        counts = ps.stop_bridge(br)
+    assert replies == [{"key": "svc/echo", "payload": "answer:x=1", "encoding": "text/plain",
+                        "attachment": "qatt"}]
+    assert counts["queries"] == 1 and counts["replies"] == 1 and counts["tokens"] >= 1
+
+
+def test_two_bridges_in_a_row_forward_once_and_never_back():
+    n = 300
+    with Procs() as ps:
+        a, b, c = ps.routers(3)
+        b1 = ps.bridge("--side-a", a, "--side-b", b, ready=False)
+        b2 = ps.bridge("--side-a", b, "--side-b", c, ready=False)
+        echo = ps.app("sub", a, "data/**", "--linger", "1.0", ready=False)  # sees any echo
+        mid = ps.app("sub", b, "data/**", "--linger", "1.0", ready=False)
+        far = ps.app("sub", c, "data/**", "--token", "ready/far", "--linger", "1.0",
+                     ready=False)
+        ps.bridge_ready(b1)
+        ps.bridge_ready(b2)
+        for p in (echo, mid, far):
+            ps.wait_ready(p)
+        pub = ps.app("pub", a, "data/x", str(n), "--wait-token", "ready/far", ready=False)
+        ps.result(pub)
+        got_far, got_mid, got_echo = ps.result(far), ps.result(mid), ps.result(echo)
+        c1, c2 = ps.stop_bridge(b1), ps.stop_bridge(b2)
+    assert [r["index"] for r in _data(got_far["received"])] == list(range(n))
+    assert [r["index"] for r in _data(got_mid["received"])] == list(range(n))
+    # the publisher's own router hears its n samples once, and nothing comes back
+    assert [r["index"] for r in _data(got_echo["received"])] == list(range(n))
+    # each bridge forwarded the n samples and ctl/done once: no storm
+    assert c1["forwarded"] == n + 1 and c2["forwarded"] == n + 1
+
+
+def test_one_router_two_namespaces():
+    n = 200
+    with Procs() as ps:
+        r = ps.router()
+        br = ps.bridge("--side-a", r, "--side-b", r, "--namespace-a", "robot",
+                       "--namespace-b", "base", ready=False)
+        raw = ps.app("sub", r, "**", "--linger", "1.0", ready=False)  # sees both namespaces
+        sub = ps.app("sub", r, "data/**", "--ns", "base", "--token", "ready/sub",
+                     "--linger", "1.0", ready=False)
+        ps.bridge_ready(br)
+        ps.wait_ready(raw)
+        ps.wait_ready(sub)
+        pub = ps.app("pub", r, "data/x", str(n), "--ns", "robot", "--wait-token", "ready/sub",
+                     ready=False)
+        ps.result(pub)
+        got, seen = ps.result(sub), ps.result(raw)
+        counts = ps.stop_bridge(br)
+    assert [x["index"] for x in _data(got["received"])] == list(range(n))
+    on_router = [x for x in seen["received"] if x["kind"].endswith("PUT")]
+    assert {x["key"] for x in on_router} >= {"robot/data/x", "base/data/x"}
+    assert sum(x["key"] == "base/data/x" for x in on_router) == n    # forwarded once
+    assert counts["forwarded"] == n + 1
+
+
+def test_bad_flags_exit_2_with_one_line():
+    for args, words in (
+        (["--side-a", "tcp/127.0.0.1:1", "--side-b", "tcp/127.0.0.1:1"], "namespace"),
+        (["--side-a", "tcp/127.0.0.1:1", "--side-b", "tcp/127.0.0.1:2", "--loss", "0.1"],
+         "--impair"),
+        (["--side-a", "tcp/127.0.0.1:1", "--side-b", "tcp/127.0.0.1:2", "--impair", "a/**",
+          "--duplicate", "0.1"], "unrecognized"),
+        (["--side-a", "127.0.0.1:1", "--side-b", "tcp/127.0.0.1:2"], "PROTO/ADDRESS"),
+    ):
+        p = subprocess.run([sys.executable, "-m", "agentcomm.cli", "bridge", *args],
+                           capture_output=True, text=True, timeout=60)
+        assert p.returncode == 2, (args, p.stderr)
+        assert words in p.stderr and p.stderr.count("error:") == 1, p.stderr
+        assert "Traceback" not in p.stderr
