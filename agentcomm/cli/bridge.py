@@ -8,7 +8,7 @@ in groups, each ``--impair KEYEXPR`` followed by its channel flags, in the order
         --impair 'robot1/camera/**' --rate-kbps 2000
 
 typer cannot hold repeated groups of options, so the groups are read from the extra arguments
-here, with argparse, and each becomes a validated ChannelSettings via options.channel_settings.
+here, with argparse; each becomes a validated ChannelSettings (agentcomm.api.channel_settings).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from typing import Annotated
 
 import typer
 
-from agentcomm.cli.options import channel_settings
+from agentcomm.api import channel_settings
 from agentcomm.cli.output import fail
 from agentcomm.settings import SettingsError
 
