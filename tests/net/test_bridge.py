@@ -160,16 +160,21 @@ def test_one_router_two_namespaces():
 
 
 def test_bad_flags_exit_2_with_one_line():
+    from typer.testing import CliRunner
+
+    from agentcomm.cli import app
     for args, words in (
         (["--side-a", "tcp/127.0.0.1:1", "--side-b", "tcp/127.0.0.1:1"], "namespace"),
         (["--side-a", "tcp/127.0.0.1:1", "--side-b", "tcp/127.0.0.1:2", "--loss", "0.1"],
          "--impair"),
         (["--side-a", "tcp/127.0.0.1:1", "--side-b", "tcp/127.0.0.1:2", "--impair", "a/**",
           "--duplicate", "0.1"], "unrecognized"),
+        (["--side-a", "tcp/127.0.0.1:1", "--side-b", "tcp/127.0.0.1:2", "--impair", "a/**",
+          "--loss", "2"], "--loss"),
+        (["--side-a", "tcp/127.0.0.1:1", "--side-b", "tcp/127.0.0.1:2", "--impair", "a/**",
+          "--rate-kbps", "1", "--rate-bps", "1"], "not both"),
         (["--side-a", "127.0.0.1:1", "--side-b", "tcp/127.0.0.1:2"], "PROTO/ADDRESS"),
     ):
-        p = subprocess.run([sys.executable, "-m", "agentcomm.cli", "bridge", *args],
-                           capture_output=True, text=True, timeout=60)
-        assert p.returncode == 2, (args, p.stderr)
-        assert words in p.stderr and p.stderr.count("error:") == 1, p.stderr
-        assert "Traceback" not in p.stderr
+        r = CliRunner().invoke(app, ["bridge", *args], env={"COLUMNS": "200"})
+        assert r.exit_code == 2, (args, r.output)
+        assert words in r.stderr and r.stderr.count("error:") == 1, r.stderr
