@@ -178,3 +178,34 @@ def test_bad_flags_exit_2_with_one_line():
         r = CliRunner().invoke(app, ["bridge", *args], env={"COLUMNS": "200"})
         assert r.exit_code == 2, (args, r.output)
         assert words in r.stderr and r.stderr.count("error:") == 1, r.stderr
+
+
+def test_rate_queue_paces_and_drops_tail_as_recorded(tmp_path):
+    n, size, rate_bps = 120, 500, 400_000.0     # 4 000 bits each: 10 ms per sample
+    rec = tmp_path / "rate.mcap"
+    with Procs() as ps:
+        a, b = ps.routers(2)
+        br = ps.bridge("--side-a", a, "--side-b", b, "--record", str(rec),
+                       "--impair", "data/**", "--rate-bps", str(rate_bps),
+                       "--queue-bytes", "20000", ready=False)
+        sub = ps.app("sub", b, "data/**", "--token", "ready/sub", "--linger", "2.0",
+                     ready=False)
+        ps.bridge_ready(br)
+        ps.wait_ready(sub)
+        pub = ps.app("pub", a, "data/x", str(n), "--size", str(size), "--wait-token",
+                     "ready/sub", ready=False)
+        ps.result(pub)
+        got = ps.result(sub)
+        ps.stop_bridge(br)
+    from agentcomm.record.bridge import samples
+    recorded = [s for s in samples(rec) if s["key"] == "data/x"]
+    rows = _data(got["received"])
+    delivered = [s["index"] for s in recorded if s["decision"] == "delivered"]
+    # what arrived is exactly what the bridge recorded as delivered; the rest hit the full queue
+    assert [r["index"] for r in rows] == delivered
+    assert {s["decision"] for s in recorded} <= {"delivered", "queue"}
+    assert len(recorded) == n and len(delivered) < n          # 120 x 500 B >> 20 000 B queued
+    # never faster than the rate: k deliveries take at least (k - 1) x 10 ms (less 1 ms steps)
+    t = sorted(r["recv_ns"] for r in rows)
+    per_sample_ms = size * 8 / rate_bps * 1000.0
+    assert (t[-1] - t[0]) / 1e6 >= (len(t) - 1) * per_sample_ms - len(t) * 1.0 - 5.0
