@@ -1,6 +1,6 @@
 """Throughput and added delay of ``agentcomm bridge`` against a direct connection, same run.
 
-    python benchmarks/bridge_speed.py [--n 3000] [--size 1000] [--paced 400] [--latency-ms 20]
+    python benchmarks/bridge_speed.py [--n 10000] [--size 1000] [--paced 400] [--latency-ms 20]
 
 Three paths between a zenoh-python publisher and subscriber (separate processes, loopback
 routers, multicast scouting off): *direct* (both on router A), *bridge* (A -> bridge -> B,
@@ -53,7 +53,7 @@ def one(path: str, n: int, size: int, interval_ms: float, latency_ms: float) -> 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=3000)
+    ap.add_argument("--n", type=int, default=10000)
     ap.add_argument("--size", type=int, default=1000)
     ap.add_argument("--paced", type=int, default=400)
     ap.add_argument("--latency-ms", type=float, default=20.0)

@@ -99,7 +99,8 @@ class _Scheduler:
         with self._cv:
             heapq.heappush(self._heap, (due, self._seq, fn))
             self._seq += 1
-            self._cv.notify()
+            if self._heap[0][2] is fn:  # only a new earliest deadline changes the wait
+                self._cv.notify()
 
     def pending(self) -> int:
         with self._cv:
@@ -118,11 +119,16 @@ class _Scheduler:
                         self._cv.wait()
                 if self._stop:
                     return
-                _, _, fn = heapq.heappop(self._heap)
-            try:
-                fn()
-            except Exception:  # a failed put must not stop the other deliveries
-                log.exception("bridge: a delayed delivery failed")
+                # everything already due in one go: one lock round per batch, not per sample
+                now = time.monotonic()
+                due = []
+                while self._heap and self._heap[0][0] <= now:
+                    due.append(heapq.heappop(self._heap)[2])
+            for fn in due:
+                try:
+                    fn()
+                except Exception:  # a failed put must not stop the other deliveries
+                    log.exception("bridge: a delayed delivery failed")
 
     def close(self, drain_s: float) -> None:
         """Run what falls due within ``drain_s`` seconds, then stop."""
