@@ -72,13 +72,13 @@ def test_loss_and_bursts_are_the_rules_decisions_exactly(tmp_path):
 def test_latency_is_never_shorter_than_configured():
     with Procs() as ps:
         a, b = ps.routers(2)
-        sub = ps.app("sub", b, "data/**", "--linger", "1.5", ready=False)
-        br = ps.bridge("--side-a", a, "--side-b", b, "--direction", "a-to-b",
+        sub = ps.app("sub", b, "data/**", "--token", "ready/sub", "--linger", "1.5",
+                     ready=False)
+        br = ps.bridge("--side-a", a, "--side-b", b,
                        "--impair", "data/**", "--latency-ms", "60", "--jitter-ms", "10")
         ps.wait_ready(sub)
-        # liveliness still passes b->a? no: one direction only, so the publisher cannot wait
-        # for the token; it waits for its publisher to match the bridge's subscriber instead
-        pub = ps.app("pub", a, "data/x", "100", "--interval-ms", "5", ready=False)
+        pub = ps.app("pub", a, "data/x", "100", "--interval-ms", "5", "--wait-token",
+                     "ready/sub", ready=False)
         ps.result(pub)
         got = ps.result(sub)
         ps.stop_bridge(br)
@@ -89,7 +89,7 @@ def test_latency_is_never_shorter_than_configured():
     for r in rows:
         planned = ds[r["index"]].delay_ms
         assert (r["recv_ns"] - r["sent_ns"]) / 1e6 >= planned - 2.0   # never early
-    # jitter reorders as netem's does: the received order follows the planned delivery times
+    # every sample arrives (jitter may reorder them, as netem's does)
     assert sorted(r["index"] for r in rows) == list(range(100))
 
 
