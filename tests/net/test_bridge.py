@@ -99,11 +99,18 @@ def test_queryable_on_b_answers_a_get_from_a():
         br = ps.bridge("--side-a", a, "--side-b", b, "--impair", "data/**", "--loss", "0.5",
                        ready=False)
         q = ps.app("queryable", b, "svc/**", "--token", "ready/svc", ready=False)
+        back = ps.app("sub", a, "back/**", "--token", "ready/back", ready=False)
         ps.bridge_ready(br)
         ps.wait_ready(q)
+        ps.wait_ready(back)
         get = ps.app("get", a, "svc/echo?x=1", "--wait-token", "ready/svc", ready=False)
+        # and samples the other way, B -> A (unmatched keys pass unimpaired)
+        pub = ps.app("pub", b, "back/y", "50", "--wait-token", "ready/back", ready=False)
         replies = ps.result(get)["replies"]
+        ps.result(pub)
+        got_back = ps.result(back)
         counts = ps.stop_bridge(br)
+    assert [r["index"] for r in _data(got_back["received"], "back/y")] == list(range(50))
     assert replies == [{"key": "svc/echo", "payload": "answer:x=1", "encoding": "text/plain",
                         "attachment": "qatt"}]
     assert counts["queries"] == 1 and counts["replies"] == 1 and counts["tokens"] >= 1
@@ -185,7 +192,7 @@ def test_rate_queue_paces_and_drops_tail_as_recorded(tmp_path):
     rec = tmp_path / "rate.mcap"
     with Procs() as ps:
         a, b = ps.routers(2)
-        br = ps.bridge("--side-a", a, "--side-b", b, "--record", str(rec),
+        br = ps.bridge("--side-a", a, "--side-b", b, "--record", str(rec), "--record-payload",
                        "--impair", "data/**", "--rate-bps", str(rate_bps),
                        "--queue-bytes", "20000", ready=False)
         sub = ps.app("sub", b, "data/**", "--token", "ready/sub", "--linger", "2.0",
@@ -200,11 +207,18 @@ def test_rate_queue_paces_and_drops_tail_as_recorded(tmp_path):
     from agentcomm.record.bridge import samples
     recorded = [s for s in samples(rec) if s["key"] == "data/x"]
     rows = _data(got["received"])
-    delivered = [s["index"] for s in recorded if s["decision"] == "delivered"]
+    delivered = sorted(s["index"] for s in recorded if s["decision"] == "delivered")
     # what arrived is exactly what the bridge recorded as delivered; the rest hit the full queue
     assert [r["index"] for r in rows] == delivered
     assert {s["decision"] for s in recorded} <= {"delivered", "queue"}
     assert len(recorded) == n and len(delivered) < n          # 120 x 500 B >> 20 000 B queued
+    from agentcomm.record.bridge import TOPIC_PAYLOAD
+    from agentcomm.record.reader import messages
+    payloads = [m.data for m in messages(rec, {TOPIC_PAYLOAD})]
+    assert len(payloads) == len(list(samples(rec)))           # --record-payload: every sample
+    # (a dropped sample is recorded on arrival, a delivered one when sent: sort)
+    assert sorted(int.from_bytes(p[:8], "little") for p in payloads if len(p) == size) == list(
+        range(n))
     # never faster than the rate: k deliveries take at least (k - 1) x 10 ms (less 1 ms steps)
     t = sorted(r["recv_ns"] for r in rows)
     per_sample_ms = size * 8 / rate_bps * 1000.0
