@@ -148,7 +148,8 @@ def test_one_router_two_namespaces():
         r = ps.router()
         br = ps.bridge("--side-a", r, "--side-b", r, "--namespace-a", "robot",
                        "--namespace-b", "base", ready=False)
-        raw = ps.app("sub", r, "**", "--linger", "1.0", ready=False)  # sees both namespaces
+        raw = ps.app("sub", r, "**", "--done", "base/ctl/done", "--linger", "1.0",
+                     ready=False)                                  # sees both namespaces
         sub = ps.app("sub", r, "data/**", "--ns", "base", "--token", "ready/sub",
                      "--linger", "1.0", ready=False)
         ps.bridge_ready(br)
@@ -188,13 +189,15 @@ def test_bad_flags_exit_2_with_one_line():
 
 
 def test_rate_queue_paces_and_drops_tail_as_recorded(tmp_path):
-    n, size, rate_bps = 120, 500, 400_000.0     # 4 000 bits each: 10 ms per sample
+    # 4 000 bits each at 80 kbit/s: 50 ms per sample, 10 samples fill the queue; the 120 come
+    # faster than 1 per 50 ms unless the publisher takes over 5 s (so drops are certain)
+    n, size, rate_bps = 120, 500, 80_000.0
     rec = tmp_path / "rate.mcap"
     with Procs() as ps:
         a, b = ps.routers(2)
         br = ps.bridge("--side-a", a, "--side-b", b, "--record", str(rec), "--record-payload",
                        "--impair", "data/**", "--rate-bps", str(rate_bps),
-                       "--queue-bytes", "20000", ready=False)
+                       "--queue-bytes", "5000", ready=False)
         sub = ps.app("sub", b, "data/**", "--token", "ready/sub", "--linger", "2.0",
                      ready=False)
         ps.bridge_ready(br)
@@ -211,7 +214,7 @@ def test_rate_queue_paces_and_drops_tail_as_recorded(tmp_path):
     # what arrived is exactly what the bridge recorded as delivered; the rest hit the full queue
     assert [r["index"] for r in rows] == delivered
     assert {s["decision"] for s in recorded} <= {"delivered", "queue"}
-    assert len(recorded) == n and len(delivered) < n          # 120 x 500 B >> 20 000 B queued
+    assert len(recorded) == n and len(delivered) < n          # 120 x 500 B >> 5 000 B queued
     from agentcomm.record.bridge import TOPIC_PAYLOAD
     from agentcomm.record.reader import messages
     payloads = [m.data for m in messages(rec, {TOPIC_PAYLOAD})]

@@ -1,7 +1,7 @@
 """Plain zenoh-python applications the bridge tests run as separate processes (no agentcomm).
 
     python zenoh_apps.py router PORT
-    python zenoh_apps.py sub EP KEYEXPR [--ns NS] [--token KEY] [--linger S] [--timeout S]
+    python zenoh_apps.py sub EP KEYEXPR [--ns NS] [--token KEY] [--linger S] [--done KEY]
     python zenoh_apps.py pub EP KEY N [--ns NS] [--wait-token KEY] [--size B] [--interval-ms MS]
     python zenoh_apps.py queryable EP KEYEXPR [--ns NS] [--token KEY]
     python zenoh_apps.py get EP SELECTOR [--ns NS] [--wait-token KEY]
@@ -66,7 +66,7 @@ def sub(a: argparse.Namespace) -> None:
     def on(sample: zenoh.Sample) -> None:
         now = time.time_ns()
         key = str(sample.key_expr)
-        if key == DONE or key.endswith("/" + DONE):  # also seen through a namespace
+        if key == a.done or (a.done == DONE and key.endswith("/" + DONE)):  # or namespaced
             done.set()
             return
         raw = sample.payload.to_bytes()
@@ -79,7 +79,7 @@ def sub(a: argparse.Namespace) -> None:
 
     s = zenoh.open(config("client", a.ep, a.ns))
     s.declare_subscriber(a.keyexpr, on)
-    s.declare_subscriber(DONE, on)
+    s.declare_subscriber(a.done, on)
     tok = s.liveliness().declare_token(a.token) if a.token else None
     print("ready", flush=True)
     finished = done.wait(a.timeout)
@@ -171,6 +171,7 @@ def main() -> None:
             p.add_argument("--token")
         if name == "sub":
             p.add_argument("--linger", type=float, default=0.5)
+            p.add_argument("--done", default=DONE, help="the key that ends the stream")
     a = ap.parse_args()
     {"router": router, "sub": sub, "pub": pub, "queryable": queryable, "get": get}[a.cmd](a)
 
