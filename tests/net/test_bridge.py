@@ -67,6 +67,12 @@ def test_loss_and_bursts_are_the_rules_decisions_exactly(tmp_path):
     k = keys[(A_TO_B, "data/x")]
     assert k["sent"] == N + 1 and k["delivered"] == len(rows) + len(deletes)
     assert k["dropped"] == {"loss": int(sum(not d.delivered for d in ds))}
+    from typer.testing import CliRunner
+
+    from agentcomm.cli import app
+    table = CliRunner().invoke(app, ["info", str(rec)], env={"COLUMNS": "200"})
+    assert table.exit_code == 0, table.output
+    assert "data/x" in table.stdout and f"loss {k['dropped']['loss']}" in table.stdout
 
 
 def test_latency_is_never_shorter_than_configured():
