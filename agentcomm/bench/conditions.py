@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
-from typing import Any
+from dataclasses import asdict, dataclass, field, replace
+from typing import TYPE_CHECKING, Any
 
 from agentcomm.settings import DIMENSIONS, LEVELS, ChannelSettings, SettingsError, dimension
 
@@ -11,6 +11,9 @@ from agentcomm.settings import DIMENSIONS, LEVELS, ChannelSettings, SettingsErro
 ALL_TASKS = ("cp", "nav", "search")
 ALL_METHODS = ("no-comm", "full", "compressed", "event", "resilient")
 ALL_DIMENSIONS = tuple(DIMENSIONS)
+
+if TYPE_CHECKING:
+    from agentcomm.bench.designs import Design
 
 
 @dataclass(frozen=True)
@@ -55,6 +58,31 @@ def fixed_conditions(channel: ChannelSettings) -> list[Condition]:
     return [clean, Condition(impairment, None, severity, channel)]
 
 
+def design_conditions(design: Design, base: ChannelSettings) -> list[Condition]:
+    """The conditions of a joint design (:mod:`agentcomm.bench.designs`): a clean reference,
+    the 1-D sweep of every dimension the design varies (its axes, and the additive
+    prediction's terms), then every point with two or more dimensions active, each channel
+    once, in design order."""
+    from agentcomm.bench.designs import design_points, point_settings
+
+    dims = design.dimensions
+    # The reference is the design's all-zero point: the fixed settings alone.
+    out = [Condition("clean", 0, 0.0, base)] + sweep_conditions(dims, base)
+    seen = {c.channel for c in out}
+    for point in design_points(design):
+        ch = point_settings(point, base)
+        if ch in seen:
+            continue
+        seen.add(ch)
+        active = [n for n in dims if point.severity.get(n, 0) != 0]
+        if len(active) == 1:
+            name = active[0]
+            out.append(Condition(name, None, float(point.severity[name]), ch))
+        else:
+            out.append(Condition("+".join(active) or "clean", None, float("nan"), ch))
+    return out
+
+
 def expand(names: tuple[str, ...] | list[str], valid: tuple[str, ...], what: str,
            allow_custom: bool = False) -> tuple[str, ...]:
     """Resolve ``all`` and check names; ``allow_custom`` lets ``pkg.mod:Class`` through."""
@@ -86,6 +114,8 @@ class BenchSettings:
     task_params: dict[str, dict[str, Any]] = field(default_factory=dict)
     #: how the agents act: "scripted" (each task's own rule) or package.module:Class (issue 17)
     policy: str = "scripted"
+    #: a joint design (``--grid`` / ``--sample``) instead of ``sweep``; None: not a design run
+    design: Design | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.episodes, int) or not 1 <= self.episodes <= 1_000_000:
@@ -108,7 +138,28 @@ class BenchSettings:
             field_name = DIMENSIONS[name].field
             if getattr(self.channel, field_name) != getattr(ChannelSettings(), field_name):
                 raise SettingsError(f"--sweep {name} sweeps {field_name}; do not also fix it")
-        if self.sweep:
+        if self.design is not None:
+            if self.sweep:
+                raise SettingsError("--grid/--sample replace --sweep: the design already "
+                                    "holds the 1-D sweeps of its dimensions; give one of them")
+            for name in self.design.dimensions:
+                field_name = DIMENSIONS[name].field
+                if getattr(self.channel, field_name) != getattr(ChannelSettings(), field_name):
+                    raise SettingsError(f"the design varies {name} ({field_name}); do not also "
+                                        "fix it")
+        if self.design is not None:
+            # Building a large design's conditions here would cost seconds: every field's
+            # range is checked per value, so the maximum of each dimension on the fixed
+            # settings, alone and all together, is the whole test.
+            try:
+                for name in self.design.dimensions:
+                    dimension(name).settings(DIMENSIONS[name].maximum, self.channel)
+                replace(self.channel, **{DIMENSIONS[n].field: DIMENSIONS[n].maximum
+                                         for n in self.design.dimensions})
+            except SettingsError as exc:
+                raise SettingsError(f"the design over {', '.join(self.design.dimensions)} "
+                                    f"cannot be combined with the fixed settings: {exc}") from None
+        elif self.sweep:
             # Every level must be a valid channel on top of the fixed settings (--budget with
             # --sweep bandwidth is not): refuse it here, before anything runs.
             try:
@@ -118,6 +169,8 @@ class BenchSettings:
                                     f"the fixed settings: {exc}") from None
 
     def conditions(self) -> list[Condition]:
+        if self.design is not None:
+            return design_conditions(self.design, self.channel)
         if self.sweep:
             return sweep_conditions(self.sweep, self.channel)
         return fixed_conditions(self.channel)
@@ -131,6 +184,11 @@ class BenchSettings:
         d["channel"] = self.channel.to_dict()
         if d["policy"] == "scripted":  # runs before --policy existed stay the same settings
             del d["policy"]
+        # Absent, not null, when off: settings.json of a run without a design stays as it was.
+        if self.design is None:
+            d.pop("design")
+        else:
+            d["design"] = self.design.to_dict()
         return d
 
     @classmethod
@@ -139,4 +197,8 @@ class BenchSettings:
         d["channel"] = ChannelSettings.from_dict(d.get("channel", {}))
         for key in ("tasks", "methods", "sweep"):
             d[key] = tuple(d.get(key, ()))
+        if d.get("design") is not None:
+            from agentcomm.bench.designs import Design
+
+            d["design"] = Design.from_dict(d["design"])
         return cls(**d)

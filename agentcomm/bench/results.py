@@ -42,6 +42,24 @@ def _csv(rows: list, names: list[str]) -> str:
     return buf.getvalue()
 
 
+def _results_csv(results: BenchResults) -> str:
+    """One row per episode; a design run adds every dimension's severity and level."""
+    if results.settings.design is None:
+        return _csv(results.episodes, EPISODE_FIELDS)
+    from agentcomm.bench.designs import DESIGN_FIELDS, design_columns
+
+    channels = results.extra.get("channels")
+    if channels is None:
+        channels = {c.label: c.channel for c in results.settings.conditions()}
+    cols = {label: [_cell(v) for v in design_columns(ch)] for label, ch in channels.items()}
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(EPISODE_FIELDS + DESIGN_FIELDS)
+    for r in results.episodes:
+        w.writerow([_cell(getattr(r, n)) for n in EPISODE_FIELDS] + cols[r.condition])
+    return buf.getvalue()
+
+
 def versions() -> dict[str, str]:
     """Versions recorded with results, so a figure can be traced to the code that made it."""
     out = {"agentcomm": __version__, "python": platform.python_version()}
@@ -85,7 +103,7 @@ def write_results(results: BenchResults, out: Path, force: bool = False) -> list
     check_output_dir(out, results.settings, force)
     out.mkdir(parents=True, exist_ok=True)
     files = {
-        "results.csv": _csv(results.episodes, EPISODE_FIELDS),
+        "results.csv": _results_csv(results),
         "summary.csv": _csv(results.summary, SUMMARY_FIELDS),
         "settings.json": json.dumps(settings_document(results.settings), indent=2,
                                     sort_keys=True) + "\n",

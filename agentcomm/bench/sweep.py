@@ -130,8 +130,11 @@ def run_bench(settings: BenchSettings, progress: ProgressFn | None = None) -> Be
                     records.append(_record(task_name, method_name, cond, labels[ci], e, seed,
                                            res, j))
     summary = summarize_records(records)
+    # A design's rows carry every dimension's level (results.csv): keep each label's channel.
+    extra = ({"channels": {c.label: c.channel for c in conditions}}
+             if settings.design is not None else {})
     return BenchResults(settings, records, summary, time.perf_counter() - started, batches,
-                        unique_total)
+                        unique_total, extra)
 
 
 def _groups(keys: list[tuple]) -> list[list[int]]:

@@ -201,6 +201,12 @@ def standard_sections(report: Report, data: ReportData, *, failures=None,
             text += (f"\n\n**Warning:** {failures.mismatched} re-run episodes scored differently "
                      "from results.csv: the results were written by different code or settings.")
         report.add(Section("Failure modes", text, items))
+    # --- hook: joint designs (issue 14), drawn by agentcomm/report/joint.py ---------------
+    if data.results.settings.design is not None:
+        from agentcomm.report.joint import joint_sections
+
+        joint_sections(report, data.results)
+    # --- end of hook ------------------------------------------------------------------------
     rt = T.runtime_table(runtimes)
     if rt:
         report.add(Section("Runtime", items=[rt]))
