@@ -146,3 +146,22 @@ def test_sampled_design_runs_and_fits_interactions(tmp_path):
     assert table is not None and len(table.rows) == 3
     assert {row[3] for row in table.rows} == {" x ".join(p) for p in itertools.combinations(
         ("latency", "loss", "bandwidth"), 2)}
+
+
+def test_cli_grid_and_sample(tmp_path):
+    from typer.testing import CliRunner
+
+    from agentcomm.cli import app
+
+    args = ["bench", "--task", "nav", "--method", "full", "--episodes", "1",
+            "--grid", "loss,conflict"]
+    a = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "a")])
+    b = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "b")])
+    assert a.exit_code == 0 and b.exit_code == 0, a.output
+    assert (tmp_path / "a/results.csv").read_bytes() == (tmp_path / "b/results.csv").read_bytes()
+    settings = json.loads((tmp_path / "a/settings.json").read_text())["settings"]
+    assert settings["design"]["blocks"] == [["loss", "conflict"]]
+    for bad, msg in ((["--grid", "loss"], "two or more"), (["--sample", "lhs"], "KIND:N"),
+                     (["--grid", "loss,bandwidth", "--sweep", "loss"], "replace --sweep")):
+        r = CliRunner().invoke(app, ["bench", "--task", "nav", "--method", "full", *bad])
+        assert r.exit_code == 2 and msg in " ".join(r.output.split()), r.output
