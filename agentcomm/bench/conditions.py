@@ -10,6 +10,9 @@ from agentcomm.settings import DIMENSIONS, LEVELS, ChannelSettings, SettingsErro
 #: Names accepted by ``--task all`` / ``--method all`` / ``--sweep all``, in report order.
 ALL_TASKS = ("cp", "nav", "search")
 ALL_METHODS = ("no-comm", "full", "compressed", "event", "resilient")
+#: Methods beyond the published five: accepted by name, not part of ``--method all`` (so
+#: ``all`` keeps meaning the published protocol's methods and its results stay as they were).
+EXTRA_METHODS = ("adaptive",)
 ALL_DIMENSIONS = tuple(DIMENSIONS)
 
 if TYPE_CHECKING:
@@ -84,18 +87,20 @@ def design_conditions(design: Design, base: ChannelSettings) -> list[Condition]:
 
 
 def expand(names: tuple[str, ...] | list[str], valid: tuple[str, ...], what: str,
-           allow_custom: bool = False) -> tuple[str, ...]:
-    """Resolve ``all`` and check names; ``allow_custom`` lets ``pkg.mod:Class`` through."""
+           allow_custom: bool = False, extra: tuple[str, ...] = ()) -> tuple[str, ...]:
+    """Resolve ``all`` and check names; ``allow_custom`` lets ``pkg.mod:Class`` through;
+    ``extra`` names are valid but not part of ``all``."""
     out: list[str] = []
     for n in names:
         if n == "all":
             out.extend(v for v in valid if v not in out)
-        elif n in valid or (allow_custom and ":" in n):
+        elif n in valid or n in extra or (allow_custom and ":" in n):
             if n not in out:
                 out.append(n)
         else:
-            extra = " or package.module:ClassName" if allow_custom else ""
-            raise SettingsError(f"unknown {what} {n!r}; choose from {', '.join(valid)}, all{extra}")
+            more = " or package.module:ClassName" if allow_custom else ""
+            raise SettingsError(f"unknown {what} {n!r}; choose from "
+                                f"{', '.join(valid + extra)}, all{more}")
     return tuple(out)
 
 

@@ -7,13 +7,14 @@ import importlib
 from typing import Any
 
 from agentcomm.core import Method
+from agentcomm.methods.adaptive import AdaptiveComm
 from agentcomm.methods.base import NoComm
 from agentcomm.methods.resilient import ResilientComm
 from agentcomm.methods.simple import CompressedComm, EventTriggered, FullComm
 
 METHODS: dict[str, type[Method]] = {
     "no-comm": NoComm, "full": FullComm, "compressed": CompressedComm,
-    "event": EventTriggered, "resilient": ResilientComm,
+    "event": EventTriggered, "resilient": ResilientComm, "adaptive": AdaptiveComm,
 }
 
 
@@ -79,5 +80,5 @@ def make_method(spec: str, **params: Any) -> Method:
     return _guard(obj, spec)
 
 
-__all__ = ["METHODS", "MethodRaised", "make_method", "NoComm", "FullComm", "CompressedComm",
-           "EventTriggered", "ResilientComm"]
+__all__ = ["METHODS", "MethodRaised", "make_method", "AdaptiveComm", "NoComm", "FullComm",
+           "CompressedComm", "EventTriggered", "ResilientComm"]
