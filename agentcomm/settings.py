@@ -72,6 +72,11 @@ class ChannelSettings:
     trace_start: str = "zero"
     link_share: str = "link"
     schedule: tuple[ScheduleChange, ...] | None = None
+    #: shared-medium contention (agentcomm/channel/contention.py): None, "aloha" or "csma";
+    #: ``slots`` packet times per step, ``csma_a`` CSMA's propagation delay in packet times
+    contention: str | None = None
+    slots: int = 8
+    csma_a: float = 0.01
 
     def __post_init__(self) -> None:
         _check_range("latency_ms", self.latency_ms, 0.0, 60_000.0, "--latency-ms")
@@ -91,6 +96,7 @@ class ChannelSettings:
         _check_range("conflict", self.conflict, 0.0, 1.0, "--conflict (a fraction)")
         _check_range("step_ms", self.step_ms, 1.0, 10_000.0, "--step-ms")
         self._check_models()
+        self._check_contention()
 
     def _check_models(self) -> None:
         """Validate the netem-style and alternative-reading fields (all off by default)."""
@@ -179,6 +185,18 @@ class ChannelSettings:
                 raise SettingsError(
                     f"--loss-state: P13 + P14 ({p13 + p14:g}) and P31 + P32 ({p31 + p32:g}) are "
                     "probabilities of leaving one state and must each be at most 1")
+
+    def _check_contention(self) -> None:
+        """Shared-medium contention (agentcomm/channel/contention.py), off by default."""
+        if self.contention not in (None, "aloha", "csma"):
+            raise SettingsError(f"--contention {self.contention!r}: choose aloha or csma")
+        _check_int("slots", self.slots, 1, 100_000, "--slots")
+        _check_range("csma_a", self.csma_a, 1e-6, 1.0, "--csma-a")
+        if self.contention is None and (self.slots != 8 or self.csma_a != 0.01):
+            raise SettingsError("--slots and --csma-a set the contention model: give "
+                                "--contention aloha|csma too")
+        if self.contention == "aloha" and self.csma_a != 0.01:
+            raise SettingsError("--csma-a is a CSMA parameter: use it with --contention csma")
 
     # Derived quantities: one definition each, used by the rules and by the reports.
     @property
@@ -422,7 +440,7 @@ _DEFAULTS = {f.name: f.default for f in fields(ChannelSettings)}
 _OMITTED_AT_DEFAULT = ("burst_reading", "gemodel", "loss_state", "conflict_mode", "jitter_ms",
                        "jitter_dist", "jitter_corr", "reorder", "duplicate", "ber",
                        "rate_bps", "queue_bytes", "trace_up", "trace_down", "trace_start",
-                       "link_share", "schedule")
+                       "link_share", "schedule", "contention", "slots", "csma_a")
 
 
 @dataclass(frozen=True)

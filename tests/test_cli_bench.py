@@ -117,7 +117,7 @@ def test_table_output_without_json():
     (["--agents", "0"], "--agents 0 is out of range: valid range is 1 to 250"),
     (["--task", "foo"], "unknown task 'foo'; choose from cp, nav, search, all"),
     (["--method", "bar"], "unknown method 'bar'; choose from no-comm, full, compressed, event, "
-                          "resilient, all or package.module:ClassName"),
+                          "resilient, all, adaptive or package.module:ClassName"),
     (["--sweep", "baz"], "unknown sweep dimension 'baz'; choose from latency, loss, bandwidth, "
                          "async, stale, conflict, all"),
     (["--budget", "1", "--bandwidth", "0.5"], "--budget replaces --bandwidth: give one of them"),

@@ -314,7 +314,7 @@ def test_channel_counts_wire_bytes_of_truncated_copies_as_sent():
 # ------------------------------------------------------------------------------- registry
 
 def test_registry_names():
-    assert set(METHODS) == {"no-comm", "full", "compressed", "event", "resilient"}
+    assert set(METHODS) == {"no-comm", "full", "compressed", "event", "resilient", "adaptive"}
     for name, cls in METHODS.items():
         m = make_method(name)
         assert isinstance(m, cls) and isinstance(m, Method) and m.name == name

@@ -99,8 +99,8 @@ def expand(names: tuple[str, ...] | list[str], valid: tuple[str, ...], what: str
                 out.append(n)
         else:
             more = " or package.module:ClassName" if allow_custom else ""
-            raise SettingsError(f"unknown {what} {n!r}; choose from "
-                                f"{', '.join(valid + extra)}, all{more}")
+            names = ", ".join((*valid, "all", *extra))
+            raise SettingsError(f"unknown {what} {n!r}; choose from {names}{more}")
     return tuple(out)
 
 

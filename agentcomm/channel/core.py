@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agentcomm.channel import biterror, conflict, loss, queue, rules
+from agentcomm.channel import biterror, conflict, contention, loss, queue, rules
 from agentcomm.channel import delay as delays
 from agentcomm.core import Inbox, Outgoing, Topology
 from agentcomm.settings import ChannelSettings
@@ -35,6 +35,9 @@ class ChannelParams:
     async_max: np.ndarray
     stale_period: np.ndarray   # stale_steps + 1
     conflict: np.ndarray
+    mac: np.ndarray | None = None     # contention model code (contention.MACS), 0: none
+    slots: np.ndarray | None = None   # contention: packet times per step
+    csma_a: np.ndarray | None = None  # contention: CSMA propagation delay in packet times
 
     @staticmethod
     def from_settings(settings: Sequence[ChannelSettings]) -> ChannelParams:
@@ -54,6 +57,9 @@ class ChannelParams:
             async_max=arr((s.async_steps for s in settings), np.int64),
             stale_period=arr((s.stale_steps + 1 for s in settings), np.int64),
             conflict=arr((s.conflict for s in settings), np.float64),
+            mac=arr((contention.MACS.get(s.contention, 0) for s in settings), np.int64),
+            slots=arr((s.slots for s in settings), np.int64),
+            csma_a=arr((s.csma_a for s in settings), np.float64),
         )
 
 
@@ -167,6 +173,7 @@ class Channel:
         self._capacity_on = bool(np.isfinite(p.capacity_bits).any())
         self._seed_rank = np.unique(self.seeds, return_inverse=True)[1].reshape(-1)
         self.conflict_thr = rules.conflict_threshold(p.conflict)
+        self._contention_on = p.mac is not None and bool(p.mac.any())
 
         self.arrival = np.full((e, L, T, C), -1, dtype=np.int64)
         self.kept = np.zeros((e, L, T, C), dtype=np.int64)
@@ -242,6 +249,13 @@ class Channel:
             reason = np.where(entered & ~acc, rules.DROP_QUEUE, reason)
         if self._ber_on:  # bit errors on the wire message: a header hit is a rejection
             reason = self._bit_errors_at_send(t, reason, kept, bits)
+        if self._contention_on:
+            # Shared medium: every copy on the air this step contends, lost ones included
+            # (copies squeezed out by bandwidth or budget, or refused by a full queue, are not).
+            air = sent & ~squeezed & (reason != rules.DROP_QUEUE)
+            hit = contention.collisions(self.seeds, self.links, t, air, p.mac, p.slots,
+                                        p.csma_a)
+            reason = np.where(hit & (reason == rules.IN_FLIGHT), rules.DROP_COLLISION, reason)
         ok = reason == rules.IN_FLIGHT
         arrival = np.where(ok, t + self.delay[:, :, t] + extra, -1)
         self.arrival[:, :, t] = arrival

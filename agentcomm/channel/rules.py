@@ -34,9 +34,10 @@ DROP_BANDWIDTH = 2
 DROP_BUDGET = 3
 DROP_CORRUPT = 4   # bit errors hit the header or framing (channel/biterror.py)
 DROP_QUEUE = 5     # the link's queue was full (channel/queue.py)
+DROP_COLLISION = 7  # lost the shared medium to another copy (channel/contention.py)
 REASONS = {NOT_SENT: "not-sent", IN_FLIGHT: "in-flight", DROP_LOSS: "loss",
            DROP_BANDWIDTH: "bandwidth", DROP_BUDGET: "budget", DROP_CORRUPT: "corrupt",
-           DROP_QUEUE: "queue"}
+           DROP_QUEUE: "queue", DROP_COLLISION: "collision"}
 
 
 def link_key(sender, receiver) -> np.ndarray:
