@@ -113,9 +113,10 @@ def run_bench(settings: BenchSettings, progress: ProgressFn | None = None) -> Be
                     key_of[(ci, e)] = unique.setdefault(key, len(unique))
             keys = list(unique)
             perf = {}
+            limit = batch_limit(task)
             for group in _groups(keys):
-                for lo in range(0, len(group), MAX_BATCH):
-                    chunk = group[lo : lo + MAX_BATCH]
+                for lo in range(0, len(group), limit):
+                    chunk = group[lo : lo + limit]
                     res = run_batch(task, method, [keys[i][0] for i in chunk],
                                     [keys[i][1] for i in chunk], policy=policy)
                     for j, i in enumerate(chunk):
@@ -135,6 +136,13 @@ def run_bench(settings: BenchSettings, progress: ProgressFn | None = None) -> Be
              if settings.design is not None else {})
     return BenchResults(settings, records, summary, time.perf_counter() - started, batches,
                         unique_total, extra)
+
+
+def batch_limit(task) -> int:
+    """Episodes per batch: :data:`MAX_BATCH` at the published sizes (up to 12 links), fewer
+    for larger teams so memory stays bounded (CP with 32 agents has 992 links).  Results do
+    not depend on it (batch invariance)."""
+    return max(16, MAX_BATCH * 12 // max(task.topology.n_links, 12))
 
 
 def _groups(keys: list[tuple]) -> list[list[int]]:

@@ -40,10 +40,20 @@ def report(
 ) -> None:
     """Tables (Markdown, CSV, LaTeX), figures (PNG, SVG) and report.md from bench results."""
     from agentcomm.bench.results import load_results
+    from agentcomm.bench.scaling import is_scaling_dir
     from agentcomm.report import standard as std
     from agentcomm.report.build import Report, describe, merge, runtime_rows, standard_sections
     from agentcomm.report.data import ReportData
 
+    if is_scaling_dir(directory):  # `bench --agents A --agents B --out DIR` (issue 14)
+        from agentcomm.report.scaling import write_scaling_report
+
+        try:
+            path = write_scaling_report(directory, out)
+        except (FileNotFoundError, ValueError, KeyError) as exc:
+            fail(str(exc))
+        err.print(f"wrote {path}")
+        return
     dirs = [directory, *(with_dirs or [])]
     loaded = []
     for d in dirs:
