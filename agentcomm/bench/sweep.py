@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agentcomm.bench.conditions import BenchSettings, Condition
-from agentcomm.bench.runner import run_batch
+from agentcomm.bench.runner import BatchResult, run_batch
 from agentcomm.methods import make_method
 from agentcomm.metrics import npd, summarize
 from agentcomm.settings import ChannelSettings
@@ -87,8 +87,53 @@ class BenchResults:
 ProgressFn = Callable[[int, str], None]
 
 
-def run_bench(settings: BenchSettings, progress: ProgressFn | None = None) -> BenchResults:
-    """Run every episode of ``settings``; ``progress(n_done, label)`` is called per batch."""
+@dataclass
+class BatchJob:
+    """One batch as plain data: everything a worker process needs to run it (the cluster
+    ships these; :func:`run_job` runs one)."""
+
+    task: str
+    task_params: dict
+    n_agents: int
+    method: str
+    method_params: dict
+    channels: list[ChannelSettings]
+    seeds: list[int]
+    policy: str = "scripted"
+
+
+def run_job(job: BatchJob) -> BatchResult:
+    task = make_task(job.task, n_agents=job.n_agents, **job.task_params)
+    method = make_method(job.method, **job.method_params)
+    return run_batch(task, method, job.channels, job.seeds, policy=make_policy(job.policy))
+
+
+class Executor:
+    """Runs a list of :class:`BatchJob`; ``done(i, result)`` is called once per job, in any
+    order (a cluster finishes them out of order; results are assembled by index, so the
+    files do not depend on it)."""
+
+    def run(self, jobs: list[BatchJob], done: Callable[[int, BatchResult], None]) -> None:
+        raise NotImplementedError
+
+
+@dataclass
+class _Plan:
+    task: str
+    method: str
+    key_of: dict
+    keys: list
+    chunks: list[list[int]]
+
+
+def run_bench(settings: BenchSettings, progress: ProgressFn | None = None,
+              executor: Executor | None = None) -> BenchResults:
+    """Run every episode of ``settings``; ``progress(n_done, label)`` is called per batch.
+
+    ``executor`` runs the batches elsewhere (``agentcomm.bench.cluster``: a Dask cluster);
+    without one they run here, in order.  Either way every batch is a pure function of its
+    channels and seeds, so the results are the same.
+    """
     started = time.perf_counter()
     conditions = settings.conditions()
     labels = [c.label for c in conditions]
@@ -96,6 +141,8 @@ def run_bench(settings: BenchSettings, progress: ProgressFn | None = None) -> Be
     records: list[EpisodeRecord] = []
     batches = unique_total = 0
     policy = make_policy(settings.policy)
+    plans: list[_Plan] = []
+    objects: dict[tuple[str, str], tuple] = {}
     for task_name in settings.tasks:
         task = make_task(task_name, n_agents=settings.n_agents,
                          **settings.task_params.get(task_name, {}))
@@ -112,24 +159,41 @@ def run_bench(settings: BenchSettings, progress: ProgressFn | None = None) -> Be
                     key = (ch, seed)
                     key_of[(ci, e)] = unique.setdefault(key, len(unique))
             keys = list(unique)
-            perf = {}
             limit = batch_limit(task)
-            for group in _groups(keys):
-                for lo in range(0, len(group), limit):
-                    chunk = group[lo : lo + limit]
-                    res = run_batch(task, method, [keys[i][0] for i in chunk],
-                                    [keys[i][1] for i in chunk], policy=policy)
-                    for j, i in enumerate(chunk):
-                        perf[i] = (res, j)
-                    batches += 1
-                    if progress:
-                        progress(len(chunk), f"{task_name} {method_name}")
+            chunks = [group[lo : lo + limit] for group in _groups(keys)
+                      for lo in range(0, len(group), limit)]
+            plans.append(_Plan(task_name, method_name, key_of, keys, chunks))
+            objects[(task_name, method_name)] = (task, method)
             unique_total += len(keys)
-            for ci, cond in enumerate(conditions):
-                for e, seed in enumerate(seeds):
-                    res, j = perf[key_of[(ci, e)]]
-                    records.append(_record(task_name, method_name, cond, labels[ci], e, seed,
-                                           res, j))
+    flat = [(p, chunk) for p in plans for chunk in p.chunks]
+    perf: dict[tuple[int, int], tuple[BatchResult, int]] = {}
+    index = {id(p): k for k, p in enumerate(plans)}
+
+    def done(n: int, res: BatchResult) -> None:
+        p, chunk = flat[n]
+        for j, i in enumerate(chunk):
+            perf[(index[id(p)], i)] = (res, j)
+        if progress:
+            progress(len(chunk), f"{p.task} {p.method}")
+
+    if executor is None:
+        for n, (p, chunk) in enumerate(flat):
+            task, method = objects[(p.task, p.method)]
+            done(n, run_batch(task, method, [p.keys[i][0] for i in chunk],
+                              [p.keys[i][1] for i in chunk], policy=policy))
+    else:
+        executor.run([BatchJob(p.task, dict(settings.task_params.get(p.task, {})),
+                               settings.n_agents, p.method,
+                               dict(settings.method_params.get(p.method, {})),
+                               [p.keys[i][0] for i in chunk], [p.keys[i][1] for i in chunk],
+                               settings.policy)
+                      for p, chunk in flat], done)
+    batches = len(flat)
+    for k, p in enumerate(plans):
+        for ci, cond in enumerate(conditions):
+            for e, seed in enumerate(seeds):
+                res, j = perf[(k, p.key_of[(ci, e)])]
+                records.append(_record(p.task, p.method, cond, labels[ci], e, seed, res, j))
     summary = summarize_records(records)
     # A design's rows carry every dimension's level (results.csv): keep each label's channel.
     extra = ({"channels": {c.label: c.channel for c in conditions}}
