@@ -117,6 +117,7 @@ def test_interaction_is_observed_minus_additive_and_zero_on_the_axes(tmp_path):
     i, j = 6, 3
     assert inter[i, j] == pytest.approx(g.mean[i, j] - (g.mean[i, 0] + g.mean[0, j]
                                                         - g.mean[0, 0]))
+    assert g.multiplicative[i, j] == pytest.approx(g.mean[i, 0] * g.mean[0, j] / g.mean[0, 0])
     v, a, b = g.strongest()
     assert abs(v) == pytest.approx(np.abs(inter).max()) and a > 0 and b > 0
 

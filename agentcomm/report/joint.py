@@ -45,6 +45,15 @@ class PairGrid:
     def interaction(self) -> np.ndarray:
         return self.mean - self.additive
 
+    @property
+    def multiplicative(self) -> np.ndarray:
+        """``P(a, 0) P(0, b) / P(0, 0)``: the prediction if the two impairments removed
+        independent shares of the performance (as independent delivery failures do); unlike
+        the additive one it cannot fall below zero, so it separates compounding from the
+        floor."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return self.mean[:, :1] * self.mean[:1, :] / self.mean[0, 0]
+
     def strongest(self) -> tuple[float, int, int]:
         """(interaction, level of a, level of b) of the cell with the largest |interaction|."""
         inter = self.interaction
@@ -154,13 +163,17 @@ def interaction_table(grids: list[PairGrid], top: int = 3) -> Table:
             rows.append([task_label(task), method_label(method), rank, f"{g.a} x {g.b}",
                          v, f"{g.a} {_ticks(g.a)[i]}, {g.b} {_ticks(g.b)[j]}",
                          float(np.nanmean(g.interaction)), float(g.mean[i, j]),
-                         float(g.additive[i, j])])
+                         float(g.additive[i, j]), float(g.mean[i, j] - g.multiplicative[i, j]),
+                         float(np.nanmax(np.abs(g.mean - g.multiplicative)))])
     return Table("joint_interactions", "Strongest interactions: observed minus additive "
                  "prediction (percentage points)",
                  ["task", "method", "rank", "pair", "interaction", "at", "mean interaction",
-                  "observed", "additive"], rows, formats={"rank": "d"},
+                  "observed", "additive", "obs - mult. there", "max |obs - mult.|"], rows,
+                 formats={"rank": "d"},
                  note="Additive prediction: P(a, 0) + P(0, b) - P(0, 0) from the grid's axes "
-                      "(the 1-D sweeps). Negative: the pair compounds; positive: it masks.")
+                      "(the 1-D sweeps). Negative: the pair compounds; positive: it masks "
+                      "(often the floor: the additive prediction falls below 0). Multiplicative "
+                      "prediction: P(a, 0) P(0, b) / P(0, 0), independent shares of loss.")
 
 
 def sampled_interactions(results: BenchResults) -> Table | None:
