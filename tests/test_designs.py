@@ -166,3 +166,20 @@ def test_cli_grid_and_sample(tmp_path):
                      (["--grid", "loss,bandwidth", "--sweep", "loss"], "replace --sweep")):
         r = CliRunner().invoke(app, ["bench", "--task", "nav", "--method", "full", *bad])
         assert r.exit_code == 2 and msg in " ".join(r.output.split()), r.output
+
+
+def test_interaction_matrix_holds_each_pairs_mean_multiplicative_residual(tmp_path):
+    from agentcomm.report.joint import interaction_matrix, pair_residuals
+
+    s = BenchSettings(tasks=("nav",), methods=("full",), episodes=1,
+                      design=parse_design(["loss,bandwidth", "loss,conflict"]))
+    grids = pair_grids(run_bench(s))
+    assert {(g.a, g.b) for g in grids} == {("loss", "bandwidth"), ("loss", "conflict")}
+    fig = interaction_matrix(grids, tmp_path)
+    assert fig.png is not None and fig.png.stat().st_size > 5_000
+    res = pair_residuals(grids)
+    for g in grids:
+        cell = g.mean[3, 4] - g.mean[3, 0] * g.mean[0, 4] / g.mean[0, 0]
+        assert np.isclose(cell, (g.mean - g.multiplicative)[3, 4])
+        assert res[("full", g.a, g.b)] == pytest.approx(
+            np.mean((g.mean - g.multiplicative)[1:, 1:]))

@@ -147,6 +147,47 @@ def pair_figure(grids: list[PairGrid], fig_dir: Path) -> Figure:
                   paths, missing)
 
 
+def pair_residuals(grids: list[PairGrid]) -> dict[tuple[str, str, str], float]:
+    """(method, a, b) -> mean over the pair's joint cells (both levels >= 1) of observed
+    minus the multiplicative prediction."""
+    return {(g.method, g.a, g.b): float(np.nanmean((g.mean - g.multiplicative)[1:, 1:]))
+            for g in grids}
+
+
+def interaction_matrix(grids: list[PairGrid], fig_dir: Path) -> Figure:
+    """One task, every pair at a glance: per method a dimension x dimension matrix of the mean
+    residual against the multiplicative prediction over the pair's 10 x 10 joint cells
+    (red: the pair hurts more than independent shares would; blue: less)."""
+    task = grids[0].task
+    methods = list(dict.fromkeys(g.method for g in grids))
+    dims = [d for d in ALL_DIMS if any(d in (g.a, g.b) for g in grids)]
+    pos = {d: i for i, d in enumerate(dims)}
+    mats = {m: np.full((len(dims), len(dims)), np.nan) for m in methods}
+    for (method, a, b), v in pair_residuals(grids).items():
+        mats[method][pos[a], pos[b]] = mats[method][pos[b], pos[a]] = v
+    lim = max(float(np.nanmax(np.abs(m))) if not np.isnan(m).all() else 0.0
+              for m in mats.values()) or 1.0
+    fig, axes = plt.subplots(1, len(methods), figsize=(3.6 * len(methods) + 0.8, 3.6),
+                             squeeze=False)
+    for ax, m in zip(axes[0], methods, strict=True):
+        im = ax.imshow(mats[m], cmap="RdBu", vmin=-lim, vmax=lim)
+        ax.set_xticks(range(len(dims)), dims, rotation=45, fontsize=7)
+        ax.set_yticks(range(len(dims)), dims, fontsize=7)
+        for i in range(len(dims)):
+            for j in range(len(dims)):
+                if not np.isnan(mats[m][i, j]):
+                    ax.text(j, i, f"{mats[m][i, j]:.1f}", ha="center", va="center",
+                            fontsize=6)
+        ax.set_title(method_label(m), fontsize=9)
+    fig.colorbar(im, ax=list(axes[0]), fraction=0.02, pad=0.02)
+    fig.suptitle(f"{task_label(task)}: mean residual against the multiplicative prediction per "
+                 "pair (percentage points)", fontsize=10)
+    name = f"joint_{task}_matrix"
+    return Figure(name, f"{task_label(task)}: for every pair, the mean over its joint cells of "
+                  "observed minus P(a,0) P(0,b) / P(0,0). Red: the pair compounds beyond "
+                  "independent shares; blue: it masks.", save(fig, fig_dir, name))
+
+
 def interaction_table(grids: list[PairGrid], top: int = 3) -> Table:
     """Per task and method, the ``top`` pairs with the strongest interaction (largest |observed
     - additive| of any cell), with where it is and the mean interaction over the grid."""
@@ -225,6 +266,12 @@ def joint_sections(report, results: BenchResults) -> None:
             "prediction from the two 1-D sweeps, and the interaction (observed - additive). "
             "See agentcomm/report/joint.py for the definitions."))
         sec.items.append(interaction_table(grids))
+        by_task: dict[str, list[PairGrid]] = defaultdict(list)
+        for g in grids:
+            by_task[g.task].append(g)
+        for gs in by_task.values():
+            if len({(g.a, g.b) for g in gs}) > 1:
+                sec.items.append(interaction_matrix(gs, report.figures_dir))
         by: dict[tuple[str, str, str], list[PairGrid]] = defaultdict(list)
         for g in grids:
             by[(g.task, g.a, g.b)].append(g)
