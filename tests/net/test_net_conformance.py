@@ -61,6 +61,11 @@ def test_every_task_and_method_equals_bench(dim: str, no_orphans) -> None:
      ChannelSettings(loss=0.6, burst=0.9, async_steps=2)),
     (["--budget", "1.0", "--loss", "0.2", "--stale-steps", "3"],
      ChannelSettings(budget=1.0, loss=0.2, stale_steps=3)),
+    # shared-medium contention (issue 14): collisions depend on every copy of a step
+    (["--contention", "aloha", "--slots", "6", "--loss", "0.1"],
+     ChannelSettings(contention="aloha", slots=6, loss=0.1)),
+    (["--contention", "csma", "--slots", "4", "--csma-a", "0.1"],
+     ChannelSettings(contention="csma", slots=4, csma_a=0.1)),
 ])
 def test_concurrency_seeds_and_joint_impairments(flags, channel, no_orphans) -> None:
     """Several seeds, joint impairments (Gilbert-Elliott, bit budget), many episodes in
