@@ -27,7 +27,10 @@ from agentcomm.settings import DIMENSIONS, ChannelSettings, SettingsError
 def test_parse_grid_forms():
     assert parse_design(["loss,bandwidth"]).blocks == (("loss", "bandwidth"),)
     assert len(parse_design(["all"]).blocks) == 15
-    assert parse_design(["all6"]).blocks == (tuple(DIMENSIONS),)
+    with pytest.raises(SettingsError, match="--sample lhs:N"):
+        parse_design(["all6"])  # the 11^6 factorial: too large for the in-memory planner
+    assert parse_design(["loss,bandwidth,latency,async"]).n_conditions() == 11 ** 4
+    assert parse_design(["all6"], "lhs:10").dims == tuple(DIMENSIONS)
     assert parse_design([]) is None
     d = parse_design([], "lhs:20")
     assert (d.sampler, d.samples, d.dims) == ("lhs", 20, tuple(DIMENSIONS))

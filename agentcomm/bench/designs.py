@@ -29,8 +29,10 @@ P_LHS_JITTER = purpose("design-lhs-jitter")
 P_SOBOL_SHIFT = purpose("design-sobol-shift")
 ALL_DIMS = tuple(DIMENSIONS)
 SAMPLERS = ("lhs", "sobol")
-#: Largest design accepted (conditions); the full 6-D factorial (1 771 561) is allowed.
-MAX_CONDITIONS = 2_000_000
+#: Largest design accepted (conditions).  run_bench plans every (condition, seed) key in memory,
+#: so the full 6-D factorial (1 771 561 conditions, 53 million keys per task and method) is
+#: refused until a streaming planner exists (docs/beyond.md).
+MAX_CONDITIONS = 100_000
 
 
 @dataclass(frozen=True)
@@ -64,7 +66,9 @@ class Design:
             raise SettingsError("a design needs --grid or --sample")
         if self.n_conditions() > MAX_CONDITIONS:
             raise SettingsError(f"the design has {self.n_conditions():,} conditions, more than "
-                                f"{MAX_CONDITIONS:,}; use --sample lhs:N instead")
+                                f"the {MAX_CONDITIONS:,} the in-memory planner holds; sample "
+                                "it instead: --sample lhs:N (or sobol:N) with N <= "
+                                f"{MAX_CONDITIONS:,}")
 
     @property
     def dimensions(self) -> tuple[str, ...]:
@@ -93,7 +97,7 @@ def parse_design(grids: list[str] | tuple[str, ...], sample: str | None = None,
     """``--grid`` values (repeatable) and ``--sample KIND:N`` into a :class:`Design`.
 
     ``--grid A,B[,C..]`` one factorial block; ``all`` every pair; ``all6`` every dimension
-    (with ``--sample``: the dimensions sampled; without: the full 11^6 factorial).
+    (with ``--sample``: the dimensions sampled; without: the full 11^6 factorial, refused).
     ``--sample`` without ``--grid`` samples all six dimensions.
     """
     blocks: list[tuple[str, ...]] = []
