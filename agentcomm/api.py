@@ -24,6 +24,7 @@ from agentcomm.bench.conditions import (
     ALL_DIMENSIONS,
     ALL_METHODS,
     ALL_TASKS,
+    EXTRA_METHODS,
     BenchSettings,
     expand,
 )
@@ -151,7 +152,8 @@ def unused_traces(channel: ChannelSettings, tasks: Sequence[str], n_agents: int)
 def settings(*, task: Names = "all", method: Names = "all", sweep: Names | None = None,
              episodes: int = 30, seed: int = 42, agents: int = 4,
              param: Iterable[str] | Mapping[str, Mapping[str, Any]] | None = None,
-             policy: str = "scripted", **channel: Any) -> BenchSettings:
+             policy: str = "scripted", grid: Names | None = None, sample: str | None = None,
+             **channel: Any) -> BenchSettings:
     """Validated settings of a run, exactly as the CLI builds them (raises
     :class:`SettingsError` naming the option and the fix).
 
@@ -159,13 +161,19 @@ def settings(*, task: Names = "all", method: Names = "all", sweep: Names | None 
     parameter, or a user method whose ``__init__`` raises, fails here before any work; a
     ``param`` for a method that does not run is refused.  ``policy`` (issue 17) is loaded
     and acts once in every task, so a policy that cannot act there fails here too.
+    ``grid`` / ``sample`` make a joint design (``grid="loss,bandwidth"``,
+    ``sample="lhs:200"``; agentcomm.bench.designs).
     """
+    from agentcomm.bench.designs import parse_design
+
     swept = expand(_names(sweep), ALL_DIMENSIONS, "sweep dimension")
     result = BenchSettings(
         tasks=expand(_names(task), ALL_TASKS, "task"),
-        methods=expand(_names(method), ALL_METHODS, "method", allow_custom=True),
+        methods=expand(_names(method), ALL_METHODS, "method", allow_custom=True,
+                       extra=EXTRA_METHODS),
         sweep=swept, channel=channel_settings(swept, **channel), episodes=episodes, seed=seed,
-        n_agents=agents, method_params=method_params(param), policy=policy)
+        n_agents=agents, method_params=method_params(param), policy=policy,
+        design=parse_design(list(_names(grid)), sample, seed))
     unknown = set(result.method_params) - set(result.methods)
     if unknown:
         raise SettingsError(f"--param names method(s) {', '.join(sorted(unknown))} that are not "
@@ -322,7 +330,7 @@ def bench(settings_: BenchSettings | None = None, /, **options: Any) -> Results:
     or the options of :func:`settings` (``task``, ``method``, ``sweep``, ``episodes``,
     ``seed``, ``agents``, ``param``, ``policy`` and the impairments ``latency_ms``, ``loss``,
     ``burst``, ``bandwidth``, ``budget``, ``async_steps``, ``stale_steps``, ``conflict``,
-    ``step_ms``)."""
+    ``step_ms``, ``contention``; ``grid`` / ``sample`` for a joint design)."""
     if settings_ is not None and options:
         raise TypeError("give either a BenchSettings or options, not both")
     return Results(run_bench(settings_ if settings_ is not None else settings(**options)))

@@ -59,7 +59,7 @@ def test_no_bool_metavar_and_no_file_outside_the_repository(command):
 def test_all_and_every_default_are_shown(command):
     text = " ".join(help_of(command).split())
     for flag, choices in (("--task", "cp | nav | search | all"),
-                          ("--method", "resilient | all | package.module:Class"),
+                          ("--method", "resilient | all | adaptive | package.module:Class"),
                           ("--sweep", "conflict | all")):
         assert flag in text and choices in text, (flag, choices)
     from agentcomm.cli.options import ChannelFlags, RunFlags

@@ -6,6 +6,7 @@ numbers are, what the impairment did to each method, and what to run next.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import sys
@@ -26,7 +27,7 @@ from agentcomm.bench.results import (
     json_document,
     write_results,
 )
-from agentcomm.bench.sweep import BenchResults, run_bench
+from agentcomm.bench.sweep import BenchResults, Executor, run_bench
 from agentcomm.cli import options as opt
 from agentcomm.cli.output import err, fail, out, progress_bar
 from agentcomm.methods import MethodRaised
@@ -60,11 +61,11 @@ def warn_unused_traces(settings: BenchSettings) -> None:
 
 
 def settings_or_fail(what: opt.RunFlags, channel: opt.ChannelFlags,
-                     debug: bool = False) -> BenchSettings:
+                     debug: bool = False, in_process: bool = False) -> BenchSettings:
     """:func:`~agentcomm.cli.options.bench_settings`, or a one-line error and exit 2."""
     with method_errors(debug):
         try:
-            return opt.bench_settings(what, channel)
+            return opt.bench_settings(what, channel, in_process)
         except (SettingsError, ValueError, TypeError) as exc:
             fail(str(exc))
 
@@ -77,18 +78,53 @@ def bench(
         "--force", help="overwrite --out even if it holds a run with other settings",
         rich_help_panel=opt.OUTPUT_PANEL)] = False,
     debug: opt.Debug = False,
+    cluster: Annotated[str | None, typer.Option(
+        "--cluster", help="run the batches on this Dask scheduler (tcp://host:8786); needs "
+                          "pip install 'agentcomm[cluster]'", rich_help_panel=opt.RUN_PANEL,
+        show_default="off: in this process")] = None,
+    workers: Annotated[int | None, typer.Option(
+        "--workers", help="run the batches on N local Dask worker processes (LocalCluster)",
+        rich_help_panel=opt.RUN_PANEL, show_default="off: in this process")] = None,
 ) -> None:
     """Run the benchmark in process: tasks x methods x conditions x episodes (seconds)."""
-    settings = settings_or_fail(what, channel, debug)
+    settings = settings_or_fail(what, channel, debug, in_process=True)
+    sizes = tuple(what.agents or (4,))
+    team = None
+    if len(sizes) > 1:
+        from agentcomm.bench.scaling import team_settings
+
+        if as_json or out_dir is None:
+            fail("several --agents write one directory per team size (OUT/agents-N/): give "
+                 "--out DIR (and no --json)")
+        try:
+            team = team_settings(settings, sizes)
+        except (SettingsError, ValueError) as exc:
+            fail(str(exc))
     warn_unused_traces(settings)
     if out_dir is not None:
+        from agentcomm.bench.scaling import subdir
+
         try:
             check_writable_dir(out_dir, "--out")
-            check_output_dir(out_dir, settings, force)
+            for s in team or [settings]:
+                check_output_dir(subdir(out_dir, s.n_agents) if team else out_dir, s, force)
         except (OutputPathError, OutputExistsError) as exc:
             fail(str(exc))
-    with method_errors(debug):
-        results = run_with_progress(settings, quiet=as_json)
+    with contextlib.ExitStack() as stack:
+        executor = None
+        if cluster is not None or workers is not None:
+            from agentcomm.bench.cluster import DaskExecutor
+
+            try:
+                executor = stack.enter_context(DaskExecutor(cluster, workers))
+            except SettingsError as exc:
+                fail(str(exc))
+            err.print(f"Dask: {executor.n_workers} workers")
+        if team is not None:
+            _scaling(team, out_dir, force, debug, executor)
+            return
+        with method_errors(debug):
+            results = run_with_progress(settings, quiet=as_json, executor=executor)
     written = _write(results, out_dir, force) if out_dir is not None else []
     if as_json:
         sys.stdout.write(json.dumps(json_document(results)) + "\n")
@@ -102,6 +138,25 @@ def bench(
     if out_dir is not None and not written:
         fail(f"could not write the result files to {out_dir} (see above); the results are "
              "printed above, nothing else was saved", 1)
+
+
+def _scaling(team: list[BenchSettings], out_dir: Path, force: bool, debug: bool,
+             executor: Executor | None) -> None:
+    """A team-size scaling run: one ordinary run per ``--agents`` value (issue 14)."""
+    from agentcomm.bench.scaling import write_scaling
+
+    runs = []
+    for s in team:
+        with method_errors(debug):
+            runs.append(run_with_progress(s, executor=executor))
+        print_summary(runs[-1], title=f"agentcomm bench ({s.n_agents} agents)")
+    try:
+        written = write_scaling(runs, out_dir, force=force)
+    except OSError as exc:
+        fail(f"writing {out_dir}: {exc}", 1)
+    for p in written:
+        err.print(f"wrote {p}")
+    err.print(f"next: agentcomm report {out_dir}   (performance and load against N)")
 
 
 def _write(results: BenchResults, out_dir: Path, force: bool) -> list[Path]:
@@ -121,7 +176,8 @@ def _next_bench(out_dir: Path | None) -> str:
             "agentcomm report results/NAME")
 
 
-def run_with_progress(settings: BenchSettings, quiet: bool = False) -> BenchResults:
+def run_with_progress(settings: BenchSettings, quiet: bool = False,
+                      executor: Executor | None = None) -> BenchResults:
     n_cond = len(settings.conditions())
     total = len(settings.tasks) * len(settings.methods) * n_cond * settings.episodes
     with progress_bar(total, "episodes", quiet) as bar:
@@ -130,7 +186,7 @@ def run_with_progress(settings: BenchSettings, quiet: bool = False) -> BenchResu
         def tick(n: int, label: str) -> None:
             bar.update(job, advance=n, description=label)
 
-        results = run_bench(settings, progress=tick)
+        results = run_bench(settings, progress=tick, executor=executor)
         bar.update(job, completed=total)
     return results
 
@@ -142,7 +198,8 @@ def _num(v: float, fmt: str = ".1f") -> str:
 def print_summary(results: BenchResults, title: str = "agentcomm bench") -> None:
     """Fixed conditions: one row each.  Sweeps: one row per (task, method, dimension) with the
     clean and maximum-severity performance, NPD at maximum severity and AURC."""
-    if not results.settings.sweep:
+    design = results.settings.design
+    if not results.settings.sweep and design is None:
         t = Table(title=title)
         # The names never shrink (a narrow terminal cuts "resilient" to "resil…" otherwise);
         # the load columns' headers wrap instead.
@@ -160,7 +217,8 @@ def print_summary(results: BenchResults, title: str = "agentcomm bench") -> None
         return
     curves: dict[tuple, list] = defaultdict(list)
     for s in results.summary:
-        curves[(s.task, s.method, s.impairment)].append(s)
+        if s.level is not None and s.impairment in DIMENSIONS:  # a design's joint cells: report
+            curves[(s.task, s.method, s.impairment)].append(s)
     t = Table(title=f"{title}: robustness (mean performance, 11 severities)")
     for c in ("task", "method", "dimension", "P(0)", "P(max)", "NPD@max %", "AURC %"):
         t.add_column(c, justify="left" if c in ("task", "method", "dimension") else "right")
@@ -176,6 +234,10 @@ def print_summary(results: BenchResults, title: str = "agentcomm bench") -> None
                   "" if math.isnan(rows[-1].npd) else f"{rows[-1].npd:.1f}",
                   "" if math.isnan(area) else f"{area:.1f}")
     out.print(t)
+    if design is not None:
+        joint = sum(1 for s in results.summary if s.level is None)
+        out.print(f"joint design: {joint:,} (task, method, joint condition) cells besides the "
+                  "1-D axes above; `agentcomm report DIR` draws their interaction heatmaps")
 
 
 def story(results: BenchResults) -> list[str]:
@@ -201,11 +263,12 @@ def explain(results: BenchResults, next_step: str, recording: str | None = None)
     ci = ("±ci95 is the half-width of its 95 % confidence interval" if n > 1
           else "a confidence interval needs at least 2 episodes (n/a here)")
     eps = f"{n} episode{'s' if n != 1 else ''} (seeds {s.seed}..{s.seed + n - 1})"
-    if s.sweep:
+    curves = bool(s.sweep) or s.design is not None  # a design prints its 1-D axes as curves
+    if curves:
         lines = [f"performance = {measures}; each a mean over {eps} per severity."]
     else:
         lines = [f"mean = {measures}; averaged over {eps}; {ci}."]
-    if s.sweep:
+    if curves:
         lines.append("P(0) / P(max) = mean clean / at the dimension's worst severity; "
                      "NPD = how much of the clean score was lost, (P(0) - P) / P(0); "
                      "AURC = area under the robustness curve, % of the clean area.")

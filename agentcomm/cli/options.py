@@ -31,7 +31,13 @@ from typing import Annotated, Any, TypeVar
 import typer
 
 from agentcomm import api
-from agentcomm.bench.conditions import ALL_DIMENSIONS, ALL_METHODS, ALL_TASKS, BenchSettings
+from agentcomm.bench.conditions import (
+    ALL_DIMENSIONS,
+    ALL_METHODS,
+    ALL_TASKS,
+    EXTRA_METHODS,
+    BenchSettings,
+)
 from agentcomm.settings import STEP_MS, ChannelSettings
 
 #: Help panels (``rich_help_panel``): the benchmark's dimensions, what is run, what is written.
@@ -40,6 +46,8 @@ LOSS_PANEL = "Loss models (netem, the paper's readings)"
 DELAY_PANEL = "Delay models (netem, in steps)"
 WIRE_PANEL = "The wire"
 LINK_PANEL = "Link rate, traces and schedules"
+MEDIUM_PANEL = "Shared medium (contention)"
+DESIGN_PANEL = "Joint designs"
 RUN_PANEL = "run"
 OUTPUT_PANEL = "output"
 NETWORK_PANEL = "network"
@@ -51,7 +59,7 @@ def _completer(*names: str) -> Callable[[str], list[str]]:
 
 
 TASK_CHOICES = " | ".join((*ALL_TASKS, "all"))
-METHOD_CHOICES = " | ".join((*ALL_METHODS, "all", "package.module:Class"))
+METHOD_CHOICES = " | ".join((*ALL_METHODS, "all", *EXTRA_METHODS, "package.module:Class"))
 SWEEP_CHOICES = " | ".join((*ALL_DIMENSIONS, "all"))
 
 
@@ -153,6 +161,15 @@ class ChannelFlags:
         help="TOML (or YAML) file of channel changes over step ranges or seconds: outages, "
              "ramps (docs/channel-models.md)", show_default="off")
 
+    contention: str | None = option(
+        None, "--contention", typ=str | None, panel=MEDIUM_PANEL,
+        help="aloha (slotted ALOHA) | csma (non-persistent CSMA, Kleinrock & Tobagi 1975): "
+             "all copies of a step contend for one medium", show_default="off")
+    slots: int = option(8, "--slots", typ=int, panel=MEDIUM_PANEL,
+                        help="with --contention: packet times the medium carries per step")
+    csma_a: float = option(0.01, "--csma-a", typ=float, panel=MEDIUM_PANEL,
+                           help="with --contention csma: propagation delay in packet times")
+
     def values(self) -> dict[str, Any]:
         return flag_values(self)
 
@@ -191,7 +208,8 @@ class RunFlags:
         help=f"{TASK_CHOICES} (repeatable)", autocompletion=_completer(*ALL_TASKS, "all"))
     method: tuple[str, ...] = option(
         BENCH_DEFAULTS.methods, "--method", typ=list[str], panel=RUN_PANEL,
-        help=f"{METHOD_CHOICES} (repeatable)", autocompletion=_completer(*ALL_METHODS, "all"))
+        help=f"{METHOD_CHOICES} (repeatable)",
+        autocompletion=_completer(*ALL_METHODS, "all", *EXTRA_METHODS))
     sweep: tuple[str, ...] = option(
         (), "--sweep", typ=list[str] | None, panel=RUN_PANEL,
         help=f"{SWEEP_CHOICES} (repeatable): 11 severities each, instead of one condition",
@@ -200,7 +218,18 @@ class RunFlags:
                            help="episodes per condition (a 95 % CI needs at least 2)")
     seed: int = option(42, "--seed", typ=int, panel=RUN_PANEL,
                        help="episode e uses seed SEED + e")
-    agents: int = option(4, "--agents", typ=int, panel=RUN_PANEL, help="number of agents")
+    agents: tuple[int, ...] = option(
+        (4,), "--agents", typ=list[int], panel=RUN_PANEL,
+        help="number of agents; bench: repeat for a team-size scaling run (OUT/agents-N/)")
+    grid: tuple[str, ...] = option(
+        (), "--grid", typ=list[str] | None, panel=DESIGN_PANEL,
+        help="joint design instead of --sweep: A,B[,C..] the 11^k levels of those dimensions; "
+             "all = every pair; all6 = all six, with --sample (repeatable)",
+        show_default="none")
+    sample: str | None = option(
+        None, "--sample", typ=str | None, panel=DESIGN_PANEL,
+        help="sampled joint design lhs:N or sobol:N (seeded by --seed) over the --grid "
+             "dimensions, or all six", show_default="off")
     param: tuple[str, ...] = option(
         (), "--param", typ=list[str] | None, panel=RUN_PANEL,
         help="method parameter METHOD.KEY=VALUE, e.g. resilient.lambda=0.5 (repeatable)",
@@ -222,10 +251,24 @@ def flag_values(group: Any) -> dict[str, Any]:
             if f.metadata.get("option") is not None}
 
 
-def bench_settings(what: RunFlags, channel: ChannelFlags) -> BenchSettings:
+def bench_settings(what: RunFlags, channel: ChannelFlags,
+                   in_process: bool = False) -> BenchSettings:
     """The flags as validated :class:`BenchSettings`, through :func:`agentcomm.api.settings`
-    (the one function from options to settings: the Python API takes the same names)."""
-    return api.settings(**what.values(), **channel.values())
+    (the one function from options to settings: the Python API takes the same names).
+
+    Several ``--agents`` (a team-size scaling run) and joint designs run in process only
+    (``in_process``: ``bench``); the settings hold the first team size (see
+    :func:`agentcomm.bench.scaling.team_settings` for the others)."""
+    values = what.values()
+    agents = tuple(values.pop("agents") or (4,))
+    if not in_process:
+        if len(agents) > 1:
+            raise api.SettingsError("--agents is repeatable in `agentcomm bench` only (a "
+                                    "scaling run); give one team size here")
+        if values["grid"] or values["sample"]:
+            raise api.SettingsError("--grid/--sample designs run in process: use "
+                                    "`agentcomm bench`")
+    return api.settings(**values, agents=agents[0], **channel.values())
 
 
 # --- expanding groups into a command's signature ------------------------------------------------
