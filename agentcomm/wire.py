@@ -1,4 +1,5 @@
-"""Wire format of every agentcomm message: a fixed 22-byte header followed by a msgpack body.
+"""Wire format of every agentcomm message: a fixed 22-byte header followed by a msgpack body,
+and, in an authenticated run (wire version 2), a trailer of authentication tags.
 
 The header is a plain big-endian struct so the channel proxy can route, count and impair a
 message without touching its body (see docs/wire.md for the byte-by-byte layout and test
@@ -8,6 +9,11 @@ END_OF_STEP and CONTROL any map.
 Everything here is pure (no I/O) and deterministic.  Decoders treat their input as hostile:
 any bytes whatsoever either decode or raise :class:`WireError`, never anything else, so a
 process can count and drop a bad message instead of crashing.
+
+Version 1 (``--insecure`` runs) is header and body only.  Version 2 appends a trailer of
+HMAC-SHA256 tags, one per recipient (``u8 count``, then ``count`` x (``u16 node``, 16-byte
+tag)); the tags are made and checked by :mod:`agentcomm.protocol.auth`.  The decoders here
+accept both versions and never look at the tags.
 
 Timestamps and sequence numbers are 16-bit and wrap; compare them only with
 :func:`serial_newer` and :func:`age` (RFC 1982 serial-number arithmetic).
@@ -34,6 +40,11 @@ __all__ = [
     "MAX_BODY",
     "MAX_DEPTH",
     "MAX_ELEMENTS",
+    "AUTH_VERSION",
+    "PLAIN_VERSION",
+    "SUPERVISOR",
+    "TAG_ENTRY",
+    "TAG_SIZE",
     "VERSION",
     "DataMessage",
     "Encoding",
@@ -49,19 +60,26 @@ __all__ = [
     "encode_payload",
     "quantize4",
     "serial_newer",
+    "split_trailer",
     "wire_size",
     "wire_sizes",
 ]
 
 MAGIC = b"AC"
-VERSION = 1
+PLAIN_VERSION = 1  # header and body only (--insecure runs, recordings of them)
+AUTH_VERSION = 2  # header, body and a trailer of authentication tags
+VERSION = AUTH_VERSION  # the current wire version
 HEADER_SIZE = 22
+TAG_SIZE = 16  # HMAC-SHA256 truncated to 16 bytes
+TAG_ENTRY = 2 + TAG_SIZE  # u16 recipient node id, tag
+MAX_TAGS = 255
 MAX_BODY = 1 << 20  # bodies larger than this are rejected before parsing (hostile input)
 MAX_ELEMENTS = 65536  # largest element count a DATA message may carry
 MAX_DEPTH = 32  # deepest container nesting accepted in a control body (top-level map = 1)
 
 COORDINATOR = 0xFFFE
 ENVIRONMENT = 0xFFFD
+SUPERVISOR = 0xFFFC  # agentcomm up: receives results, signs nothing of the protocol
 BROADCAST = 0xFFFF
 
 _HEADER = struct.Struct("!2sBBHHHHBBII")
@@ -208,10 +226,10 @@ class Header:
             object.__setattr__(self, name, value)
 
     def pack(self) -> bytes:
-        """The 22 header bytes."""
+        """The 22 header bytes, version 1 (sealing a message sets version 2)."""
         return _HEADER.pack(
             MAGIC,
-            VERSION,
+            PLAIN_VERSION,
             self.kind,
             self.sender,
             self.receiver,
@@ -228,7 +246,8 @@ class Header:
         """Parse and validate the header of a whole message ``data`` (header and body).
 
         Checks, in order: length, magic, version, kind, encoding, body_len <= MAX_BODY,
-        body_len == len(data) - 22.  Only reads the first 22 bytes; the body is not parsed.
+        body_len == len(data) - 22 (version 1) or the trailer fills the rest exactly
+        (version 2).  The body is not parsed and the tags are not checked.
         """
         size = len(data)
         if size < HEADER_SIZE:
@@ -238,18 +257,45 @@ class Header:
         )
         if magic != MAGIC:
             raise WireError(f"bad magic {magic!r} (expected {MAGIC!r})")
-        if version != VERSION:
-            raise WireError(f"bad version {version} (expected {VERSION})")
+        if version != PLAIN_VERSION and version != AUTH_VERSION:
+            raise WireError(f"bad version {version} (expected {PLAIN_VERSION} or "
+                            f"{AUTH_VERSION})")
         kind = _as_kind(kind)
         encoding = _as_encoding(encoding)
         # Size cap before the length comparison so a hostile length is reported as such.
         if body_len > MAX_BODY:
             raise WireError(f"body_len {body_len} exceeds MAX_BODY {MAX_BODY}")
-        if body_len != size - HEADER_SIZE:
+        if version == AUTH_VERSION:
+            _trailer_size(data, body_len)
+        elif body_len != size - HEADER_SIZE:
             raise WireError(
                 f"body_len {body_len} disagrees with {size - HEADER_SIZE} bytes after the header"
             )
         return cls(kind, sender, receiver, stamp, seq, copy, encoding, episode, body_len)
+
+
+def _trailer_size(data: bytes | bytearray | memoryview, body_len: int) -> int:
+    """Bytes of the tag trailer of a version-2 message whose body is ``body_len`` bytes."""
+    end = HEADER_SIZE + body_len
+    size = len(data)
+    if size <= end:
+        raise WireError(f"body_len {body_len} disagrees with {size - HEADER_SIZE} bytes after "
+                        "the header (version 2 needs a tag trailer after the body)")
+    count = data[end]
+    if count == 0 or size - end - 1 != count * TAG_ENTRY:
+        raise WireError(f"tag trailer of {size - end} bytes disagrees with its count {count} "
+                        f"(expected 1 + {TAG_ENTRY} x count, count >= 1)")
+    return size - end
+
+
+def split_trailer(message: bytes | bytearray | memoryview) -> tuple[int, bytes]:
+    """(length of the signed part: header and body, the tag entries) of a version-2 message;
+    WireError if it is not one or its sizes disagree."""
+    header = Header.unpack(message)
+    if message[2] != AUTH_VERSION:
+        raise WireError(f"bad version {message[2]} (expected {AUTH_VERSION}, with tags)")
+    end = HEADER_SIZE + header.body_len
+    return end, bytes(message[end + 1:])
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -373,7 +419,8 @@ def _unpack_body(message: bytes | bytearray | memoryview) -> tuple[Header, Any]:
     """Validated header and the msgpack-decoded body of a whole message."""
     header = Header.unpack(message)
     try:
-        body = msgpack.unpackb(memoryview(message)[HEADER_SIZE:], **_UNPACK_KW)
+        body = msgpack.unpackb(memoryview(message)[HEADER_SIZE:HEADER_SIZE + header.body_len],
+                               **_UNPACK_KW)
     except _DECODE_ERRORS as exc:
         raise WireError(f"msgpack error in body: {type(exc).__name__}: {exc}") from None
     return header, body

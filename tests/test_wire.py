@@ -433,7 +433,10 @@ def test_bad_magic() -> None:
 
 
 def test_bad_version() -> None:
-    with pytest.raises(WireError, match=r"bad version 2 \(expected 1\)"):
+    with pytest.raises(WireError, match=r"bad version 3 \(expected 1 or 2\)"):
+        decode_data(_patched(_data([1.0]), 2, "!B", 3))
+    # Version 2 without its tag trailer is malformed too.
+    with pytest.raises(WireError, match=r"tag trailer"):
         decode_data(_patched(_data([1.0]), 2, "!B", 2))
 
 
@@ -703,7 +706,8 @@ def test_vectors_are_in_the_document() -> None:
 
 
 def test_public_api() -> None:
-    assert wire.MAGIC == b"AC" and wire.VERSION == 1 and wire.HEADER_SIZE == 22
+    assert wire.MAGIC == b"AC" and wire.VERSION == 2 and wire.HEADER_SIZE == 22
+    assert wire.PLAIN_VERSION == 1 and wire.AUTH_VERSION == 2 and wire.TAG_SIZE == 16
     assert wire.MAX_BODY == 1 << 20 and wire.MAX_ELEMENTS == 65536
     assert (wire.COORDINATOR, wire.ENVIRONMENT, wire.BROADCAST) == (0xFFFE, 0xFFFD, 0xFFFF)
     assert issubclass(WireError, ValueError)

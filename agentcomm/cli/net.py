@@ -15,6 +15,7 @@ from rich.markup import escape
 from agentcomm.cli import options as opt
 from agentcomm.cli.bench import explain, print_summary, settings_or_fail, warn_unused_traces
 from agentcomm.cli.output import err, fail, progress_bar
+from agentcomm.cli.security import Insecure, RunKey, role_keys  # issue 10: run keys
 from agentcomm.paths import OutputPathError, check_output_file
 from agentcomm.settings import ChannelSettings, SettingsError
 
@@ -85,12 +86,13 @@ def _check_clock(clock: str, channel: ChannelSettings | None = None) -> None:
 
 
 def _role_config(role, ident, run, listen, connect, parent_pid, timeout, multicast,
-                 claims=None, options=None):
+                 claims=None, options=None, run_key=None, insecure=False):
     from agentcomm.transport.runtime import RoleConfig
+    auth = role_keys(run_key, insecure, role, ident)  # issue 10: exit 2 without either
     return RoleConfig(role=role, ident=ident, run=_check_run(run),
                       endpoints=_endpoints(listen, connect, multicast=multicast),
                       claims=claims or {}, parent_pid=parent_pid, timeout=timeout,
-                      options=options or {})
+                      options=options or {}, auth=auth)
 
 
 def _exit(code: int) -> None:
@@ -122,6 +124,7 @@ def up(
     no_record: Annotated[bool, typer.Option(
         "--no-record", help="do not record the run", rich_help_panel=opt.OUTPUT_PANEL)] = False,
     debug: opt.Debug = False,
+    run_key: RunKey = None, insecure: Insecure = False,
 ) -> None:
     """Run episodes with every role as its own process over Zenoh (loopback by default).
 
@@ -130,8 +133,12 @@ def up(
     floor; recorded to runs/RUN.mcap.
     """
     _zenoh_config(zenoh_config)
+    from agentcomm.cli.security import master_key, warn_insecure
     from agentcomm.roles.supervisor import UpOptions, run_up
     from agentcomm.transport.keys import ROLES, new_run_id
+    if run_key and insecure:
+        fail("--run-key and --insecure exclude each other: choose one")
+    master = master_key(run_key)
 
     _check_clock(clock)
     wanted = tuple(r.strip() for r in roles.split(",") if r.strip())
@@ -161,10 +168,19 @@ def up(
             check_output_file(record, "--record")
         except OutputPathError as exc:
             fail(str(exc))
+    if master is None and not insecure and set(wanted) != set(ROLES):
+        fail("up --roles with part of the roles shares the run with roles started elsewhere: "
+             "give every part the same --run-key DIR/run.key (agentcomm security init DIR)")
+    if master is not None and master[1] < settings.n_agents:
+        fail(f"--run-key {run_key} has keys for {master[1]} agents, the run has "
+             f"{settings.n_agents}: agentcomm security init DIR --agents {settings.n_agents}")
+    if insecure:
+        warn_insecure(f"run {run}")
     opts = UpOptions(settings=settings, run=run, roles=wanted,
                      listen=tuple(listen or ()), connect=tuple(connect or ()),
                      concurrency=concurrency, clock=clock, timeout=timeout,
-                     given=tuple(given), record=record)
+                     given=tuple(given), record=record, insecure=insecure,
+                     master=None if master is None else master[0])
     from agentcomm.protocol.plan import plan_episodes
     total = len(plan_episodes(settings))
     with progress_bar(total, "episodes", quiet=as_json) as bar:
@@ -209,6 +225,7 @@ def env(
         "--keep-roles", help="do not tell the other roles to exit at the end",
         rich_help_panel=opt.NETWORK_PANEL)] = False,
     debug: opt.Debug = False,
+    run_key: RunKey = None, insecure: Insecure = False,
 ) -> None:
     """The environment role: drives the episodes (world, step clock, scoring)."""
     _zenoh_config(zenoh_config)
@@ -227,7 +244,7 @@ def env(
                    "given": given}
     options["stop_roles"] = not keep_roles
     config = _role_config("env", "env", run, listen, connect, parent_pid, timeout, multicast,
-                          options=options)
+                          options=options, run_key=run_key, insecure=insecure)
     code, results = _run_role(environment.run(config))
     if code == 0 and results is not None and not quiet:
         if as_json:
@@ -290,6 +307,7 @@ def coordinator(
     run: Run = "default", listen: Listen = None, connect: Connect = None,
     timeout: NodeTimeout = None, multicast: Multicast = False, parent_pid: ParentPid = None,
     zenoh_config: ZenohConfig = None,
+    run_key: RunKey = None, insecure: Insecure = False,
 ) -> None:
     """The coordinator role (NAV and SEARCH directives)."""
     _zenoh_config(zenoh_config)
@@ -297,7 +315,8 @@ def coordinator(
     from agentcomm.wire import COORDINATOR
     config = _role_config("coordinator", "coordinator", run, listen, connect, parent_pid,
                           timeout or 30.0, multicast, claims=_node_claims(method, param),
-                          options=_node_options(timeout, parent_pid))
+                          options=_node_options(timeout, parent_pid), run_key=run_key,
+                          insecure=insecure)
     _exit(_run_role(node.run(config, COORDINATOR)))
 
 
@@ -309,6 +328,7 @@ def agent(
     run: Run = "default", listen: Listen = None, connect: Connect = None,
     timeout: NodeTimeout = None, multicast: Multicast = False, parent_pid: ParentPid = None,
     zenoh_config: ZenohConfig = None,
+    run_key: RunKey = None, insecure: Insecure = False,
 ) -> None:
     """One agent role."""
     _zenoh_config(zenoh_config)
@@ -317,7 +337,8 @@ def agent(
         fail(f"--id {ident} is out of range: valid range is 0 to 249")
     config = _role_config("agent", str(ident), run, listen, connect, parent_pid,
                           timeout or 30.0, multicast, claims=_node_claims(method, param),
-                          options=_node_options(timeout, parent_pid))
+                          options=_node_options(timeout, parent_pid), run_key=run_key,
+                          insecure=insecure)
     _exit(_run_role(node.run(config, ident)))
 
 
@@ -332,6 +353,7 @@ def proxy(
         rich_help_panel=opt.OUTPUT_PANEL)] = None,
     observer: Annotated[str | None, typer.Option(
         "--observer", help="package.module:factory returning a ProxyObserver")] = None,
+    run_key: RunKey = None, insecure: Insecure = False,
 ) -> None:
     """The channel proxy role: impairs every copy on the wire (and records)."""
     _zenoh_config(zenoh_config)
@@ -346,7 +368,7 @@ def proxy(
         fail(str(exc))
     claims = {} if settings.is_clean() else {"channel": settings.to_dict()}
     config = _role_config("proxy", "proxy", run, listen, connect, parent_pid, timeout,
-                          multicast, claims=claims)
+                          multicast, claims=claims, run_key=run_key, insecure=insecure)
     _exit(_run_role(proxy_mod.run(config, obs)))
 
 

@@ -31,6 +31,7 @@ PROXY = 0xFFFF  # the proxy's node id on the wire (agentcomm.protocol.lockstep.P
 
 #: (kind, words any of which in a rejection reason mark it), first match wins.
 KINDS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("bad_tag", ("bad tag", "unauthenticated message")),  # issue 10: authentication
     ("truncated", ("truncated",)),
     ("frame", ("frame",)),
     ("bad_magic", ("bad magic",)),

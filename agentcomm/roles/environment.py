@@ -56,7 +56,7 @@ class Environment:
         parsed = self.keys.parse_alive(key)
         if parsed is None:
             return
-        role, ident, pid = parsed
+        role, ident, pid, _token = parsed
         if not deleted:
             self.alive[(role, ident)] = pid
             self.roles_changed.set()

@@ -29,6 +29,7 @@ from typing import Any
 
 from agentcomm.bench.conditions import BenchSettings
 from agentcomm.bench.sweep import BenchResults, EpisodeRecord, summarize_records
+from agentcomm.protocol.auth import RoleKeys, derive_role_keys, new_master, role_label, roster
 from agentcomm.protocol.plan import needs_coordinator, plan_episodes
 from agentcomm.transport.keys import ROLES
 from agentcomm.transport.runtime import RoleConfig, RoleFailure, Runtime
@@ -75,6 +76,8 @@ class UpOptions:
     given: tuple[str, ...] = ()
     record: str | None = None
     extra_env_args: list[str] = field(default_factory=list)
+    insecure: bool = False        # --insecure: no run key, unauthenticated messages
+    master: bytes | None = None   # the run's master key (--run-key); None: a fresh one
 
 
 @dataclass
@@ -112,6 +115,25 @@ class Supervisor:
         self.alive: dict[tuple[str, str], int] = {}
         self.last_heartbeat = time.monotonic()
         self.logdir = Path(tempfile.mkdtemp(prefix=f"agentcomm-{opts.run}-"))
+        # issue 10: a fresh master key per run (unless given); children get only their own
+        # pair keys, through an inherited pipe (never argv, the environment or a file).
+        self.master = None if opts.insecure else (opts.master or new_master())
+        self.peers = roster(max(opts.settings.n_agents, 1))
+
+    def role_keys(self, role: str, ident: str) -> RoleKeys | None:
+        if self.master is None:
+            return None
+        return derive_role_keys(self.master, role_label(role, ident), self.peers)
+
+    def _key_pipe(self, role: str, ident: str) -> int:
+        """A pipe's read end holding the role's key file (read once by the child)."""
+        data = self.role_keys(role, ident).to_json().encode()
+        r, w = os.pipe()
+        try:
+            os.write(w, data)  # < 64 KiB (the pipe buffer) even for 250 agents
+        finally:
+            os.close(w)
+        return r
 
     # -- hub and children -------------------------------------------------------------------------
     def hub(self) -> tuple[Endpoints, list[str]]:
@@ -142,15 +164,27 @@ class Supervisor:
             wanted.append(("env", "env", ["--plan", json.dumps(plan), "--quiet"]
                            + o.extra_env_args))
         env = dict(os.environ)
+        env.pop("AGENTCOMM_RUN_KEY", None)  # the children get theirs explicitly
+        env.pop("AGENTCOMM_INSECURE", None)
         if o.settings.n_agents > SHM_MAX_AGENTS and SHM_ENV not in env:
             env[SHM_ENV] = "0"  # what broke first under load: one shm pool per publisher
         for role, ident, args in wanted:
             log_path = self.logdir / f"{role}-{ident}.log"
-            with open(log_path, "wb") as fh:
-                proc = subprocess.Popen(
-                    [sys.executable, "-m", PACKAGES[role], *args, *common],
-                    stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=fh,
-                    start_new_session=True, env=env)
+            fds: tuple[int, ...] = ()
+            if self.master is None:
+                auth = ["--insecure"]
+            else:
+                fds = (self._key_pipe(role, ident),)
+                auth = ["--run-key", f"/dev/fd/{fds[0]}"]
+            try:
+                with open(log_path, "wb") as fh:
+                    proc = subprocess.Popen(
+                        [sys.executable, "-m", PACKAGES[role], *args, *common, *auth],
+                        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=fh,
+                        start_new_session=True, env=env, pass_fds=fds)
+            finally:
+                for fd in fds:
+                    os.close(fd)
             self.children.append(Child(role, ident, proc, log_path))
 
     def stop_children(self, natural: float = 0.0) -> None:
@@ -205,9 +239,9 @@ class Supervisor:
 
     def on_alive(self, key: str, _payload: bytes, deleted: bool) -> None:
         parts = key.split("/alive/", 1)[-1].split("/")
-        if len(parts) != 3:
+        if len(parts) != 4:
             return
-        role, ident, pid = parts
+        role, ident, pid, _token = parts
         if role == "up":
             return
         if deleted:
@@ -313,7 +347,7 @@ class Supervisor:
 async def _up(sup: Supervisor) -> UpOutcome:
     own, kids = sup.hub()
     config = RoleConfig(role="up", ident="up", run=sup.opts.run, endpoints=own,
-                        timeout=sup.opts.timeout)
+                        timeout=sup.opts.timeout, auth=sup.role_keys("up", "up"))
     async with Runtime(config) as rt:
         for what in ("result", "progress", "error", "finished", "plan", "failed"):
             rt.subscribe(rt.keys.ctl(what), sup.on_ctl)

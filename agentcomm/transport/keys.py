@@ -7,7 +7,8 @@
     agentcomm/<run>/obs/<node>             environment -> agent / coordinator (not impaired)
     agentcomm/<run>/act/<agent>            agent -> environment (not impaired)
     agentcomm/<run>/ctl/<what>             episode control, loads, results, truth, errors
-    agentcomm/<run>/alive/<role>/<id>/<pid> liveliness tokens
+    agentcomm/<run>/alive/<role>/<id>/<pid>/<token> liveliness tokens (token: a random id
+                                           the role's signed hello announces)
 
 Nodes are named by their decimal agent id, or ``coordinator`` / ``environment``.
 """
@@ -74,8 +75,8 @@ class Keys:
     def ctl(self, what: str) -> str:
         return f"{self.base}/ctl/{what}"
 
-    def alive(self, role: str, ident: str, pid: int) -> str:
-        return f"{self.base}/alive/{role}/{ident}/{pid}"
+    def alive(self, role: str, ident: str, pid: int, token: str) -> str:
+        return f"{self.base}/alive/{role}/{ident}/{pid}/{token}"
 
     @property
     def tx_all(self) -> str:
@@ -95,15 +96,15 @@ class Keys:
     def config(self, role: str, ident: str) -> str:
         return f"{self.base}/ctl/config/{role}/{ident}"
 
-    def parse_alive(self, key: str) -> tuple[str, str, int] | None:
-        """``(role, id, pid)`` of a liveliness key of this run, else None."""
+    def parse_alive(self, key: str) -> tuple[str, str, int, str] | None:
+        """``(role, id, pid, token)`` of a liveliness key of this run, else None."""
         prefix = f"{self.base}/alive/"
         if not key.startswith(prefix):
             return None
         parts = key[len(prefix):].split("/")
-        if len(parts) != 3 or not parts[2].isdigit():
+        if len(parts) != 4 or not parts[2].isdigit() or not parts[3]:
             return None
-        return parts[0], parts[1], int(parts[2])
+        return parts[0], parts[1], int(parts[2]), parts[3]
 
     def last(self, key: str) -> str:
         return key.rsplit("/", 1)[-1]

@@ -3,6 +3,12 @@ signal handling, an orphan watch, bounded waits, and an explicit close.
 
 A role is used as ``async with Runtime(config) as rt: ...`` inside ``asyncio.run``; leaving the
 block undeclares everything and closes the session, whatever happened.
+
+With a run key (``config.auth``, :mod:`agentcomm.protocol.auth`) every message put is sealed
+with its tags, and every message received is checked before any handler sees it: a missing,
+wrong or misplaced tag is a rejection like any malformed message.  The liveliness token
+carries a random token id that the role's signed claims (its *hello*, the ``ctl/config``
+answer) announce; see :meth:`Runtime.hello`.
 """
 
 from __future__ import annotations
@@ -10,8 +16,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import gc
-import json
 import os
+import secrets
 import signal
 import sys
 import time
@@ -21,11 +27,12 @@ from typing import Any
 
 import zenoh
 
+from agentcomm.protocol.auth import AuthError, RoleKeys
 from agentcomm.protocol.framing import is_frame, pack_frame, unpack_frame
 from agentcomm.transport.bridge import Bridge
 from agentcomm.transport.keys import Keys
 from agentcomm.transport.session import Endpoints, NetError, block_publisher, open_session
-from agentcomm.wire import WireError
+from agentcomm.wire import AUTH_VERSION, Kind, WireError, decode_control
 
 DEFAULT_TIMEOUT = 30.0
 
@@ -46,6 +53,7 @@ class RoleConfig:
     parent_pid: int | None = None  # exit when this process is gone (started by `up`)
     timeout: float = DEFAULT_TIMEOUT
     options: dict[str, Any] = field(default_factory=dict)  # role-specific extras
+    auth: RoleKeys | None = None   # this role's pair keys; None only with --insecure
 
     @property
     def label(self) -> str:
@@ -76,6 +84,9 @@ class Runtime:
         self._last_log = 0.0
         from agentcomm.protocol.hostile import RejectLedger
         self.rejections = RejectLedger()  # by kind; published on ctl/rejected/<role>/<id>
+        self.auth = config.auth
+        self._base = self.keys.base + "/"
+        self.token = secrets.token_hex(8)  # announced in the signed hello (the claims)
 
     # -- lifecycle ------------------------------------------------------------------------------
     async def __aenter__(self) -> Runtime:
@@ -91,16 +102,68 @@ class Runtime:
         if self.config.parent_pid:
             self._tasks.append(self.loop.create_task(self._watch_parent()))
         self._tasks.append(self.loop.create_task(self._report_rejections()))
-        claims = json.dumps({"role": self.config.role, "id": self.config.ident,
-                             "pid": os.getpid(), **self.config.claims}).encode()
-        q = self.session.declare_queryable(
-            self.keys.config(self.config.role, self.config.ident),
-            lambda query: query.reply(query.key_expr, claims))
+        hello = self.hello()
+        own = self.keys.config(self.config.role, self.config.ident)
+        # Replies name the role's own key (the query's may be a wildcard): the hello's tags
+        # are made for that key, and the receiver checks them against it.
+        q = self.session.declare_queryable(own, lambda query: query.reply(own, hello))
         self._declared.append(q)
         if self.config.role != "up":  # the supervisor ends the run itself
-            stop_bridge = Bridge(self.loop, self._on_stop)
+            stop_bridge = Bridge(self.loop, self._checked(self._on_stop))
             self._declared.append(stop_bridge.subscribe(self.session, self.keys.ctl("stop")))
         return self
+
+    def hello(self) -> bytes:
+        """This role's claims (what it was started with), its pid and the id of its
+        liveliness token, as a CONTROL message on its ``ctl/config`` key, signed for the
+        environment and the supervisor: the only proof of which token is this role's."""
+        from agentcomm.protocol.hostile import node_of_role
+        c = self.config
+        body = {"role": c.role, "id": c.ident, "pid": os.getpid(), "token": self.token,
+                **c.claims}
+        header_msg = encode_control_fast(node_of_role(c.role, c.ident), body)
+        return self.seal(self.keys.config(c.role, c.ident), header_msg)
+
+    # -- authentication -------------------------------------------------------------------------
+    def seal(self, key: str, message: bytes) -> bytes:
+        """``message`` with its tags (unchanged without a run key)."""
+        if self.auth is None:
+            return message
+        return self.auth.seal(key, key[len(self._base):], message)
+
+    def check(self, key: str, message: bytes) -> str | None:
+        """Why ``message`` on ``key`` must be rejected before anyone reads it (None: take
+        it): its tags with a run key; without one (--insecure), only that it has none."""
+        if self.auth is None:
+            if len(message) > 2 and message[:2] == b"AC" and message[2] == AUTH_VERSION:
+                return ("bad tag: authenticated message (wire version 2) but this role runs "
+                        "--insecure, without a run key")
+            return None
+        if not key.startswith(self._base):
+            return f"bad tag: key {key} is not of run {self.keys.run}"
+        try:
+            self.auth.open(key, key[len(self._base):], message)
+        except (AuthError, WireError) as exc:
+            return f"{exc}"
+        return None
+
+    def _checked(self, handler: Callable[[str, bytes], None]) -> Callable[[str, bytes], None]:
+        def checked(k: str, payload: bytes) -> None:
+            if is_frame(payload):
+                try:
+                    messages = unpack_frame(payload)
+                except WireError as exc:
+                    self.reject(f"{k}: {exc}")
+                    return
+            else:
+                messages = [payload]
+            for m in messages:
+                why = self.check(k, m)
+                if why is not None:
+                    self.reject(f"{k}: {why}")
+                    continue
+                handler(k, m)
+        return checked
 
     async def __aexit__(self, *exc: Any) -> None:
         if self.session is not None:
@@ -123,8 +186,8 @@ class Runtime:
         """Declare the liveliness token: call once every subscriber is declared, so whoever
         sees the token can rely on being heard."""
         c = self.config
-        tok = self.session.liveliness().declare_token(self.keys.alive(c.role, c.ident,
-                                                                      os.getpid()))
+        tok = self.session.liveliness().declare_token(
+            self.keys.alive(c.role, c.ident, os.getpid(), self.token))
         self._declared.append(tok)
 
     def _on_stop(self, key: str, payload: bytes) -> None:
@@ -149,19 +212,9 @@ class Runtime:
 
     # -- messaging ------------------------------------------------------------------------------
     def subscribe(self, key: str, handler: Callable[[str, bytes], None]) -> Bridge:
-        def unframe(k: str, payload: bytes) -> None:
-            if not is_frame(payload):
-                handler(k, payload)
-                return
-            try:
-                messages = unpack_frame(payload)
-            except WireError as exc:
-                self.reject(f"{k}: {exc}")
-                return
-            for m in messages:
-                handler(k, m)
-
-        bridge = Bridge(self.loop, unframe, on_error=self.fail)
+        """Hand every message on ``key`` (frames unpacked) whose tags check out to
+        ``handler(key, message)``; the others are rejected."""
+        bridge = Bridge(self.loop, self._checked(handler), on_error=self.fail)
         self._declared.append(bridge.subscribe(self.session, key))
         return bridge
 
@@ -173,6 +226,8 @@ class Runtime:
     def put(self, key: str, payload: bytes) -> None:
         """Publish ``payload`` on ``key``; messages for one key within one loop iteration go
         out together as one frame (agentcomm/protocol/framing.py) unless frames are off."""
+        if self.auth is not None:
+            payload = self.auth.seal(key, key[len(self._base):], payload)
         if not self.frames:
             self._put_now(key, payload)
             return
@@ -200,19 +255,34 @@ class Runtime:
             self._declared.append(pub)
         pub.put(payload)
 
-    def query_configs(self, timeout: float) -> list[dict[str, Any]]:
-        """Every role's claims (the config queryables of this run)."""
+    def query_configs(self, timeout: float, key: str | None = None) -> list[dict[str, Any]]:
+        """Every role's hello (claims, pid, token id) from the config queryables of this run
+        (or of ``key``); a reply whose tags do not check out is rejected, as is one whose
+        claims name another role than its key."""
         out = []
         # Every role's queryable must answer: the default target (BEST_MATCHING) asks one.
-        replies = self.session.get(self.keys.config_all(), target=zenoh.QueryTarget.ALL,
+        replies = self.session.get(key or self.keys.config_all(),
+                                   target=zenoh.QueryTarget.ALL,
                                    consolidation=zenoh.ConsolidationMode.NONE,
                                    timeout=timeout)
         for reply in replies:
-            if reply.ok is not None:
+            if reply.ok is None:
+                continue
+            k, payload = str(reply.ok.key_expr), reply.ok.payload.to_bytes()
+            why = self.check(k, payload)
+            if why is None:
                 try:
-                    out.append(json.loads(reply.ok.payload.to_bytes()))
-                except ValueError:
-                    self.reject("config reply is not JSON")
+                    _, body = decode_control(payload)
+                except WireError as exc:
+                    why = f"bad hello: {exc}"
+                else:
+                    if k != self.keys.config(str(body.get("role")), str(body.get("id"))):
+                        why = (f"bad hello: claims of {body.get('role')} {body.get('id')} on "
+                               f"{k} (spoofed_sender)")
+            if why is not None:
+                self.reject(f"{k}: {why}")
+                continue
+            out.append(body)
         return out
 
     # -- errors ---------------------------------------------------------------------------------
@@ -266,6 +336,13 @@ class Runtime:
             raise RoleFailure(f"stopped ({getattr(self, 'interrupted', 'stop requested')}) "
                               f"while waiting for {what}")
         raise RoleFailure(f"timed out after {timeout:g} s waiting for {what}")
+
+
+def encode_control_fast(sender: int, body: dict) -> bytes:
+    """A run-wide CONTROL message (episode 0, to broadcast) carrying ``body``."""
+    from agentcomm.wire import encode_control
+    return encode_control(Kind.CONTROL, sender=sender, receiver=0xFFFF, stamp=0, episode=0,
+                          body=body)
 
 
 def raise_net(exc: Exception) -> RoleFailure:

@@ -78,6 +78,9 @@ class Procs:
         self.logdir = logdir
         self.procs: dict[str, subprocess.Popen] = {}
         self.runs: set[str] = set()
+        # One master run key for the test's roles (issue 10: roles need --run-key or
+        # --insecure); every role started here finds it through $AGENTCOMM_RUN_KEY.
+        self.run_key = write_master_key(logdir / "run.key", agents=16)
 
     def run_id(self, name: str) -> str:
         """A fresh run id, remembered so that the fixture checks its processes are gone."""
@@ -92,7 +95,10 @@ class Procs:
         cmd = (prefix or []) + AGENTCOMM + list(args)
         proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=stdout, stderr=log,
                                 start_new_session=True,
-                                env={**os.environ, "COLUMNS": "1000", **(env or {})})
+                                env={**os.environ, "COLUMNS": "1000",
+                                     **({} if "--insecure" in args else
+                                        {"AGENTCOMM_RUN_KEY": str(self.run_key)}),
+                                     **(env or {})})
         proc._log = log  # type: ignore[attr-defined]
         self.procs[name] = proc
         return proc
@@ -127,6 +133,15 @@ class Procs:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def write_master_key(path: Path, agents: int) -> Path:
+    """A run's master key file (what ``agentcomm security init`` writes as run.key)."""
+    from agentcomm.protocol.auth import FILE_FORMAT, new_master
+    path.write_text(json.dumps({"format": FILE_FORMAT, "master": new_master().hex(),
+                                "agents": agents}))
+    path.chmod(0o600)
+    return path
 
 
 def reference(task: str, method: str, channel: ChannelSettings | None = None,

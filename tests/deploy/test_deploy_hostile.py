@@ -127,13 +127,20 @@ class Attack:
         self.session.close()
 
 
-def test_every_role_survives_hostile_input_and_results_are_unchanged(procs, tmp_path) -> None:
+@pytest.mark.parametrize("auth", ["run-key", "insecure"])
+def test_every_role_survives_hostile_input_and_results_are_unchanged(auth, procs,
+                                                                     tmp_path) -> None:
+    """With a run key (issue 10) whatever the fuzzer makes without the key is rejected for
+    its tag (``bad_tag``) once its header parses; only exact replays of genuine messages
+    reach the protocol checks.  With --insecure every check is reached as before."""
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     procs.start("router", ["router", "--listen", ep])
     wait_port(port)
     run = procs.run_id("fuzz")
     common = ["--run", run, "--connect", ep, "--timeout", "20"]
+    if auth == "insecure":
+        common.append("--insecure")
     rec = tmp_path / "fuzz.mcap"
     procs.start("proxy", ["proxy", *common, "--loss", "0.3", "--record", str(rec)])
     procs.start("coordinator", ["coordinator", *common])
@@ -175,8 +182,14 @@ def test_every_role_survives_hostile_input_and_results_are_unchanged(procs, tmp_
     for who, body in reports.items():
         assert body["total"] == sum(body["counts"].values()) > 0, (who, body)
         kinds |= set(body["counts"])
-    for kind in ("truncated", "bad_magic", "bad_version", "length", "oversized", "nested",
-                 "msgpack", "spoofed_sender", "replay", "frame"):
+    expected = ("truncated", "bad_magic", "bad_version", "length", "oversized", "nested",
+                "msgpack", "spoofed_sender", "replay", "frame")
+    if auth == "run-key":  # structure first, then the tag; replays carry genuine tags
+        expected = ("truncated", "bad_magic", "bad_version", "length", "oversized",
+                    "bad_tag", "replay", "frame")
+    else:
+        assert "bad_tag" not in kinds, sorted(kinds)
+    for kind in expected:
         assert kind in kinds, (kind, sorted(kinds))
     # The recording holds the reports and opens with agentcomm info.
     info = subprocess.run(AGENTCOMM + ["info", str(rec), "--json"], capture_output=True,

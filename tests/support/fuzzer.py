@@ -23,7 +23,7 @@ from agentcomm.wire import (
     MAGIC,
     MAX_BODY,
     MAX_DEPTH,
-    VERSION,
+    PLAIN_VERSION,
     Encoding,
     Kind,
     encode_control,
@@ -37,7 +37,7 @@ PROXY = 0xFFFF
 def raw_header(kind: int = int(Kind.CONTROL), sender: int = ENVIRONMENT, receiver: int = 0,
                stamp: int = 0, seq: int = 0, copy: int = 0, encoding: int = 0,
                episode: int = 0, body_len: int = 0, magic: bytes = MAGIC,
-               version: int = VERSION) -> bytes:
+               version: int = PLAIN_VERSION) -> bytes:
     """A header with any field values, valid or not (for hostile messages)."""
     return _HEADER.pack(magic, version, kind, sender, receiver, stamp, seq, copy, encoding,
                         episode, body_len)
@@ -80,7 +80,7 @@ class Fuzzer:
 
     def _bad_version(self, key, node):
         body = msgpack.packb({"t": 0})
-        return "bad_version", raw_header(version=VERSION + 7, body_len=len(body)) + body
+        return "bad_version", raw_header(version=PLAIN_VERSION + 7, body_len=len(body)) + body
 
     def _truncated(self, key, node):
         return "truncated", raw_header()[: self.rng.randrange(0, HEADER_SIZE)]
