@@ -121,6 +121,12 @@ class EpisodeSpec:
         return spec
 
     @property
+    def digest(self) -> str:
+        """The spec's digest (agentcomm.protocol.auth.spec_digest of its start body)."""
+        from agentcomm.protocol.auth import spec_digest
+        return spec_digest(self.to_body())
+
+    @property
     def channel_settings(self) -> ChannelSettings:
         return ChannelSettings.from_dict(self.settings)
 
@@ -277,6 +283,9 @@ class SenderEpisode:
                       for m in self.msgs}
         self.seq = np.zeros(topo.n_links, dtype=np.int64)
         self.budget = ChannelParams.from_settings([spec.channel_settings]).budget_bits
+        # issue 10: every END_OF_STEP acknowledges the spec this sender runs (the proxy
+        # hands the digests to the environment, which checks them against what it sent).
+        self.digest = spec.digest
 
     def step(self, t: int, src: np.ndarray) -> list[bytes]:
         """The DATA copies of step ``t`` then END_OF_STEP (always sent, even with nothing)."""
@@ -298,7 +307,7 @@ class SenderEpisode:
                                                values=values, encoding=encoding))
                         self.seq[li] += 1
         out.append(_control(Kind.END_OF_STEP, self.node, BROADCAST, t, ep,
-                            {"t": t, "copies": len(out)}))
+                            {"t": t, "copies": len(out), "d": self.digest}))
         return out
 
 
@@ -560,8 +569,13 @@ class ActBatch:
                 self.publish(item[0].spec.episode, t, a[0])
 
 
-def action_message(episode: int, agent: int, t: int, action: np.ndarray) -> bytes:
-    return control(episode, t, agent, ENVIRONMENT, {"t": t, "a": pack_array(action)})
+def action_message(episode: int, agent: int, t: int, action: np.ndarray,
+                   digest: str | None = None) -> bytes:
+    """An agent's action; ``digest`` (issue 10) acknowledges the spec the agent runs."""
+    body: dict[str, Any] = {"t": t, "a": pack_array(action)}
+    if digest is not None:
+        body["d"] = digest
+    return control(episode, t, agent, ENVIRONMENT, body)
 
 
 def obs_body(body: dict) -> tuple[int, np.ndarray, np.ndarray | None]:

@@ -5,12 +5,21 @@ role what it was started with (``ctl/config`` queryables), runs the plan's episo
 ``concurrency`` in flight, and publishes each result on ``ctl/result``.  A role whose
 liveliness token disappears stops the run with a message naming the role, its pid, and the
 episode and step in flight.
+
+Issue 10: a role counts as up only once its signed hello (the ``ctl/config`` answer: its
+claims, pid and liveliness token id) has been checked, and only the withdrawal of *that*
+token counts as its death, once confirmed by the role's silence; other tokens under
+``alive/`` are ignored and counted.  Every action, and the proxy's load report, acknowledge
+the digest of the spec they ran (the proxy's report also carries the senders'
+acknowledgements): a digest other than the one of the spec sent fails the run, naming it.
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
+import os
+import secrets
 import time
 from dataclasses import asdict
 from typing import Any
@@ -22,6 +31,7 @@ from agentcomm.bench.sweep import BenchResults, EpisodeRecord, summarize_records
 from agentcomm.protocol.codec import unpack_array
 from agentcomm.protocol.lockstep import PROXY, EnvEpisode, ProtocolError, control
 from agentcomm.protocol.plan import merge_claims, needs_coordinator, plan_episodes, record_of
+from agentcomm.protocol.text import printable
 from agentcomm.roles.faults import ProxyLost, ProxyRestart
 from agentcomm.transport.runtime import RoleConfig, RoleFailure, Runtime, log
 from agentcomm.wire import BROADCAST, ENVIRONMENT, Header, Kind, WireError, decode_control
@@ -29,6 +39,13 @@ from agentcomm.wire import BROADCAST, ENVIRONMENT, Header, Kind, WireError, deco
 HEARTBEAT_S = 0.25
 #: What a load report must carry (agentcomm.protocol.lockstep.ProxyEpisode.load).
 LOAD_KEYS = ("messages", "payload_bits", "wire_bytes", "sent_slots", "n_steps", "n_messages")
+
+
+class Forgery(RoleFailure):
+    """A result that did not come from the spec the environment sent (issue 10)."""
+
+
+CONFIRM_S = 1.5  # how long a role whose token went away has to answer its hello
 
 
 class Environment:
@@ -39,7 +56,13 @@ class Environment:
         self.clock = options.get("clock", "lockstep")
         self.given = set(options.get("given", ()))
         self.timeout = rt.config.timeout
-        self.alive: dict[tuple[str, str], int] = {}
+        self.alive: dict[tuple[str, str], int] = {}  # roles bound and present: pid
+        self.bound: dict[tuple[str, str], tuple[int, str]] = {}  # hello: (pid, token)
+        self.hello: dict[tuple[str, str], dict] = {}  # the last checked hello of each role
+        self.present: set[tuple[str, str, int, str]] = set()  # tokens seen, not withdrawn
+        self.rebind = asyncio.Event()
+        self.plan_body: dict | None = None  # published on ctl/plan (again for late roles)
+        self.digests: dict[int, str] = {}  # episode in flight -> digest of the spec sent
         self.required: set[tuple[str, str]] = set()
         self.roles_changed = asyncio.Event()
         self.inflight: dict[int, EnvEpisode] = {}
@@ -55,16 +78,62 @@ class Environment:
     def on_alive(self, key: str, _payload: bytes, deleted: bool) -> None:
         parsed = self.keys.parse_alive(key)
         if parsed is None:
+            if not deleted:
+                self.rt.reject(f"{key}: liveliness token of no role (ignored)")
             return
-        role, ident, pid, _token = parsed
+        role, ident, pid, token = parsed
+        who = (role, ident)
         if not deleted:
-            self.alive[(role, ident)] = pid
-            self.roles_changed.set()
-            if role == "proxy":
-                self.proxy_restart.back()
+            self.present.add(parsed)
+            if self.bound.get(who) == (pid, token):
+                self._now_alive(who, pid)
+            else:  # whose is it? only a checked hello can say
+                self.rebind.set()
             return
-        if self.alive.get((role, ident)) != pid:
-            return  # an older process of this role (a restarted proxy's predecessor)
+        self.present.discard(parsed)
+        if self.bound.get(who) != (pid, token):
+            self.rt.reject(f"{key}: liveliness token that no role announced in its hello went "
+                           "away (ignored)")
+            return
+        self.rt._tasks.append(self.rt.loop.create_task(self._confirm_gone(who, pid, token)))
+
+    def _now_alive(self, who: tuple[str, str], pid: int) -> None:
+        self.alive[who] = pid
+        self.roles_changed.set()
+        if self.plan_body is not None:  # a role that joined late (a restarted proxy)
+            self.rt.put(self.keys.ctl("plan"), control(0, 0, ENVIRONMENT, BROADCAST,
+                                                       self.plan_body))
+        if who[0] == "proxy":
+            self.proxy_restart.back()
+
+    async def bind(self, timeout: float = 2.0) -> None:
+        """Ask every role for its hello and bind each to the token it announces."""
+        for h in await self.rt.hellos(timeout):
+            who = (str(h.get("role")), str(h.get("id")))
+            if who[0] == "env" or type(h.get("pid")) is not int:
+                continue
+            tok = (h["pid"], str(h.get("token")))
+            self.hello[who] = h
+            if self.bound.get(who) != tok and (*who, *tok) in self.present:
+                self.bound[who] = tok
+                self._now_alive(who, tok[0])
+
+    async def binder(self) -> None:
+        """Bind the roles whose tokens appear during the run (a restarted proxy)."""
+        while True:
+            await self.rebind.wait()
+            self.rebind.clear()
+            await self.bind()
+
+    async def _confirm_gone(self, who: tuple[str, str], pid: int, token: str) -> None:
+        if await self.rt.confirm_alive(*who, token, CONFIRM_S):
+            self.rt.reject(f"liveliness token of {who[0]} {who[1]} (pid {pid}) withdrawn while "
+                           "the role still answers its hello: forged withdrawal, ignored")
+            return
+        if self.bound.get(who) != (pid, token):
+            return  # rebound meanwhile (a new process of the role)
+        role, ident = who
+        self.bound.pop(who, None)
         self.alive.pop((role, ident), None)
         if role == "proxy" and self.total > 0 and self.done < self.total:  # wait for a new one
             self.proxy_restart.lost(pid)
@@ -91,14 +160,23 @@ class Environment:
         while not need <= set(self.alive):
             left = deadline - time.monotonic()
             if left <= 0:
-                missing = sorted(f"{r} {i}" if r != i else r for r, i in need - set(self.alive))
+                missing = sorted(need - set(self.alive))
+                unheard = {(r, i) for r, i, _, _ in self.present} - set(self.bound)
+                names = [(f"{r} {i}" if r != i else r)
+                         + (" (its token is there, but no hello with a valid tag: is it "
+                            "started with this run's --run-key?)" if (r, i) in unheard else "")
+                         for r, i in missing]
                 raise RoleFailure(
                     f"timed out waiting for roles to come up on run {self.keys.run}: missing "
-                    f"{', '.join(missing)}. Start them with the same --run and endpoints "
+                    f"{', '.join(names)}. Start them with the same --run and endpoints "
                     "(agentcomm agent --id N / coordinator / proxy --connect ...)")
-            self.roles_changed.clear()
+            self.rebind.clear()
+            await self.bind(min(2.0, max(0.1, left)))
+            if need <= set(self.alive):
+                break
+            # Ask again when a token appears, and at least every second.
             try:
-                await self.rt.wait(self.roles_changed, left, "roles")
+                await self.rt.wait(self.rebind, min(1.0, max(0.05, left)), "roles")
             except RoleFailure:
                 if self.rt.error is not None or self.rt.stop.is_set():
                     raise
@@ -116,6 +194,13 @@ class Environment:
             t = body.get("t")
             if type(t) is not int:
                 raise WireError(f"action without an integer step ({t!r})")
+            sent = self.digests.get(header.episode)
+            if body.get("d") != sent:
+                self.rt.fail(Forgery(
+                    f"forgery: agent {agent} acted in episode {header.episode} on a spec of "
+                    f"digest {printable(body.get('d'), 40)}, but the environment sent {sent} "
+                    "(a start the environment did not send reached that agent)"))
+                return
             if ep.on_action(agent, t, unpack_array(body["a"])):
                 fut = self.act_futs.get(header.episode)
                 if fut is not None and not fut.done():
@@ -140,6 +225,17 @@ class Environment:
             return
         fut = self.load_futs.get(header.episode)
         if fut is not None and not fut.done():
+            sent = self.digests.get(header.episode)
+            acks = body.get("acks") if isinstance(body.get("acks"), dict) else {}
+            wrong = {"proxy": body.get("d")} if body.get("d") != sent else {}
+            wrong.update({f"sender {k}": v for k, v in acks.items() if v != sent})
+            if wrong:
+                self.rt.fail(Forgery(
+                    f"forgery: in episode {header.episode} "
+                    + ", ".join(f"the {printable(k, 40)} ran a spec of digest "
+                                f"{printable(v, 40)}" for k, v in wrong.items())
+                    + f", but the environment sent {sent} (a start it did not send)"))
+                return
             fut.set_result(body)
         else:  # the future exists from before the start: anything else is not in flight
             self.rt.reject(f"{key}: load report of episode {header.episode}, not in flight")
@@ -161,6 +257,7 @@ class Environment:
         loop = asyncio.get_running_loop()
         ep = EnvEpisode(spec)
         self.inflight[e] = ep
+        self.digests[e] = spec.digest
         self.load_futs[e] = loop.create_future()
         if e in self.loads:
             self.load_futs[e].set_result(self.loads.pop(e))
@@ -193,7 +290,7 @@ class Environment:
                                   f"the proxy's load report of episode {e}")
         self.rt.put(self.keys.ctl("end"), control(e, ep.t, ENVIRONMENT, BROADCAST, {}))
         record = record_of(planned, ep.score(), load)
-        del self.inflight[e], self.act_futs[e], self.load_futs[e]
+        del self.inflight[e], self.act_futs[e], self.load_futs[e], self.digests[e]
         self.rt.put(self.keys.ctl("result"), control(e, ep.t, ENVIRONMENT, BROADCAST,
                                                       {"record": _jsonable(asdict(record))}))
         self.done += 1
@@ -218,6 +315,7 @@ class Environment:
 
         workers = [asyncio.ensure_future(worker()) for _ in range(self.concurrency)]
         beat = asyncio.ensure_future(self.heartbeat())
+        binder = asyncio.ensure_future(self.binder())
         stop = asyncio.ensure_future(self.rt.stop.wait())
         try:
             pending = set(workers)
@@ -237,6 +335,7 @@ class Environment:
             for w in workers:
                 w.cancel()
             beat.cancel()
+            binder.cancel()
             stop.cancel()
         return [r for r in records if r is not None]
 
@@ -257,12 +356,15 @@ async def run(config: RoleConfig) -> tuple[int, BenchResults | None]:
         rt.announce()
         try:
             await env.wait_roles()
-            claims = [c for c in rt.query_configs(timeout=min(10.0, config.timeout))
-                      if c.get("role") != "env"]
+            # The claims of the roles bound by their checked hellos (issue 10).
+            claims = [env.hello[w] for w in sorted(env.bound) if w in env.hello]
             settings, truth = merge_claims(settings, env.given, claims)
             env.settings = settings
-            rt.put(rt.keys.ctl("plan"), control(0, 0, ENVIRONMENT, BROADCAST,
-                                                {"settings": settings.to_dict()}))
+            env.plan_body = {
+                "settings": settings.to_dict(), "clock": env.clock, "truth": truth,
+                "nonce": secrets.token_hex(8), "pid": os.getpid(), "token": rt.token,
+                "keep_roles": not opts.get("stop_roles", True)}
+            rt.put(rt.keys.ctl("plan"), control(0, 0, ENVIRONMENT, BROADCAST, env.plan_body))
             log(config.label, f"running {len(plan_episodes(settings))} episodes, "
                               f"concurrency {env.concurrency}, clock {env.clock}")
             started = time.perf_counter()

@@ -8,6 +8,12 @@ A node learns each episode from ``ctl/start`` (task, method, settings, seed), th
   ``act/<node>`` once it has both its observation and the END_OF_STEP of the step.
 
 Messages of an episode whose start has not arrived yet are kept until it does.
+
+Issue 10: a start is taken only when it is an episode of the plan the environment published
+on ``ctl/plan`` (:class:`~agentcomm.protocol.admission.PlanGate`; starts that arrive before
+the plan wait for it); a plan with a new nonce (another run of an environment, with
+``--keep-roles``) makes the node forget the previous run's episodes; every action carries
+the digest of the spec the agent runs.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import signal
 import traceback
 from typing import Any
 
+from agentcomm.protocol.admission import PlanGate
 from agentcomm.protocol.hostile import SequenceGuard, reject_unstarted
 from agentcomm.protocol.lockstep import (
     PROXY,
@@ -62,6 +69,26 @@ class Node:
         self.act_key = self.keys.act(node) if node != COORDINATOR else None
         # Lockstep actions of the episodes ready in one loop iteration, in one task.act call.
         self.batch = ActBatch(self._publish_action, rt.loop.call_soon, rt.fail)
+        self.gate = PlanGate()  # issue 10: starts only of the published plan
+        self.held_starts: list[tuple[str, bytes]] = []  # starts before the plan arrived
+        self.digests: dict[int, str] = {}
+
+    def on_plan(self, key: str, payload: bytes) -> None:
+        """The environment's plan (issue 10): what starts to take; a new run resets."""
+        try:
+            _, body = decode_control(payload)
+            new_run = self.gate.publish(body)
+        except (WireError, ValueError, TypeError, KeyError) as exc:
+            self.rt.reject(f"bad plan on {key}: {type(exc).__name__}: {exc}")
+            return
+        if new_run:
+            for ep in list(self.specs):
+                self._forget(ep)
+            self.finished.clear()
+            self.rt.environment_changed(body)
+        held, self.held_starts = self.held_starts, []
+        for k, p in held:
+            self.on_start(k, p)
 
     # -- episode control ------------------------------------------------------------------------
     def on_start(self, key: str, payload: bytes) -> None:
@@ -77,10 +104,21 @@ class Node:
                 f"{self.rt.config.label} was started with --method {claimed}"))
             return
         ep = spec.episode
+        if not self.gate.ready:  # the plan is published first; hold the start until then
+            if len(self.held_starts) < MAX_EARLY:
+                self.held_starts.append((key, payload))
+            else:
+                self.rt.reject(f"{key}: start of episode {ep} before any plan")
+            return
+        why = self.gate.problem(spec)
+        if why is not None:
+            self.rt.reject(f"{key}: {why}")
+            return
         if ep in self.specs or ep in self.finished:
             self.rt.reject(f"{key}: duplicate start of episode {ep} (replayed)")
             return
         self.specs[ep] = spec
+        self.digests[ep] = spec.digest
         if spec.clock == "lockstep":
             self.guards[ep] = SequenceGuard()
         topo = spec.task_obj().topology
@@ -124,6 +162,7 @@ class Node:
         self.early.pop(ep, None)
         self.guards.pop(ep, None)
         self.sender_t.pop(ep, None)
+        self.digests.pop(ep, None)
 
     # -- messages of an episode -------------------------------------------------------------------
     def on_message(self, key: str, payload: bytes) -> None:
@@ -207,7 +246,8 @@ class Node:
             self._forget(ep)
 
     def _publish_action(self, ep: int, t: int, action) -> None:
-        self.rt.put(self.act_key, action_message(ep, self.node, t, action))
+        self.rt.put(self.act_key, action_message(ep, self.node, t, action,
+                                                 self.digests.get(ep)))
         r = self.receivers.get(ep)
         if r is not None and r.done:
             self._forget(ep)
@@ -217,6 +257,7 @@ async def run(config: RoleConfig, node: int) -> int:
     """Serve episodes as agent ``node`` (or the coordinator) until stopped."""
     async with Runtime(config) as rt:
         n = Node(rt, node)
+        rt.subscribe(rt.keys.ctl("plan"), n.on_plan)
         rt.subscribe(rt.keys.ctl("start"), n.on_start)
         rt.subscribe(rt.keys.ctl("end"), n.on_end)
         rt.subscribe(rt.keys.obs(node), n.on_message)

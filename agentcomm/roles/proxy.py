@@ -5,6 +5,10 @@ Per episode it keeps one :class:`~agentcomm.protocol.lockstep.ProxyEpisode` (one
 every sender of an episode has ended a step, the proxy runs the channel for it and publishes
 the handed copies on ``rx/<receiver>`` followed by an END_OF_STEP to every receiver.  After
 the last step it publishes the episode's load on ``ctl/load``.
+
+Issue 10: starts are taken only from the published plan (as in the nodes), and the load
+report carries the digest of the proxy's spec and the digests every sender acknowledged in
+its END_OF_STEPs, which the environment checks against the spec it sent.
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ from __future__ import annotations
 import os
 from typing import Any
 
+from agentcomm.protocol.admission import PlanGate
 from agentcomm.protocol.hooks import NullObserver, ProxyObserver
 from agentcomm.protocol.hostile import SequenceGuard, reject_unstarted, rejection_report
 from agentcomm.protocol.lockstep import PROXY, EpisodeSpec, ProtocolError, ProxyEpisode, control
@@ -34,12 +39,49 @@ class Proxy:
         self.copies_out = 0
         claimed = rt.config.claims.get("channel")
         self.claimed = ChannelSettings.from_dict(claimed) if claimed else None
+        self.gate = PlanGate()  # issue 10: starts only of the published plan
+        self.held_starts: list[tuple[str, bytes]] = []
+        self.digests: dict[int, str] = {}
+        self.acks: dict[int, dict[str, str]] = {}  # episode -> sender -> acknowledged digest
+
+    def on_plan(self, key: str, payload: bytes) -> None:
+        try:
+            _, body = decode_control(payload)
+            new_run = self.gate.publish(body)
+        except (WireError, ValueError, TypeError, KeyError) as exc:
+            self.rt.reject(f"bad plan on {key}: {type(exc).__name__}: {exc}")
+            return
+        if new_run:  # another run of an environment (--keep-roles): ids start again
+            for ep in list(self.episodes.values()):
+                if hasattr(ep, "close"):
+                    ep.close()
+            self.episodes.clear()
+            self.guards.clear()
+            self.finished.clear()
+            self.early.clear()
+            self.n_early = 0
+            self.digests.clear()
+            self.acks.clear()
+            self.rt.environment_changed(body)
+        held, self.held_starts = self.held_starts, []
+        for k, p in held:
+            self.on_start(k, p)
 
     def on_start(self, key: str, payload: bytes) -> None:
         try:
             spec = EpisodeSpec.from_start(payload)
         except (WireError, ValueError, TypeError, KeyError) as exc:
             self.rt.reject(f"bad start on {key}: {exc}")
+            return
+        if not self.gate.ready:  # the plan comes first; hold the start until it does
+            if len(self.held_starts) < MAX_EARLY:
+                self.held_starts.append((key, payload))
+            else:
+                self.rt.reject(f"{key}: start of episode {spec.episode} before any plan")
+            return
+        why = self.gate.problem(spec)
+        if why is not None:
+            self.rt.reject(f"{key}: {why}")
             return
         if self.claimed is not None and spec.channel_settings not in (
                 self.claimed, ChannelSettings(step_ms=self.claimed.step_ms)):
@@ -57,6 +99,8 @@ class Proxy:
             self.episodes[spec.episode] = RealtimeProxyEpisode(spec, self)
         else:
             self.episodes[spec.episode] = ProxyEpisode(spec)
+        self.digests[spec.episode] = spec.digest
+        self.acks[spec.episode] = {}
         spec_hook = getattr(self.observer, "on_episode_spec", None)  # optional (the recorder)
         if spec_hook is not None:
             spec_hook(spec.episode, spec.to_body())
@@ -108,6 +152,9 @@ class Proxy:
             if header.kind is not Kind.END_OF_STEP or type(t) is not int:
                 raise WireError(f"expected END_OF_STEP with an integer step, got "
                                 f"{header.kind.name} t={t!r}")
+            acks = self.acks.get(header.episode)
+            if acks is not None:  # the spec digest this sender acknowledges (issue 10)
+                acks.setdefault(sender, str(body.get("d")))
             res = ep.on_end(header.sender, t)
         except (WireError, ProtocolError, KeyError, IndexError, ValueError) as exc:
             self.rt.reject(f"{key} (episode {header.episode}): {type(exc).__name__}: {exc}")
@@ -130,8 +177,11 @@ class Proxy:
     def finish(self, episode: int, ep: Any) -> None:
         load = ep.load()
         self.observer.on_episode_end(episode, load)
+        # The report also says which spec the proxy ran and what the senders acknowledged.
+        report = {**load, "d": self.digests.pop(episode, ""),
+                  "acks": self.acks.pop(episode, {})}
         self.rt.put(self.keys.ctl("load"), control(episode, ep.n_steps, PROXY, ENVIRONMENT,
-                                                   load))
+                                                   report))
         self.episodes.pop(episode, None)
         self.guards.pop(episode, None)
         self.finished.add(episode)
@@ -174,6 +224,8 @@ class Proxy:
             return
         ep = self.episodes.pop(episode, None)
         self.guards.pop(episode, None)
+        self.digests.pop(episode, None)
+        self.acks.pop(episode, None)
         if ep is not None:
             self.finished.add(episode)
         if ep is not None and hasattr(ep, "close"):
@@ -187,6 +239,7 @@ async def run(config: RoleConfig, observer: ProxyObserver | None = None) -> int:
     try:
         async with Runtime(config) as rt:
             p = Proxy(rt, observer)
+            rt.subscribe(rt.keys.ctl("plan"), p.on_plan)
             rt.subscribe(rt.keys.ctl("start"), p.on_start)
             rt.subscribe(rt.keys.ctl("end"), p.on_end)
             rt.subscribe(rt.keys.tx_all, p.on_tx)

@@ -31,6 +31,7 @@ from agentcomm.bench.conditions import BenchSettings
 from agentcomm.bench.sweep import BenchResults, EpisodeRecord, summarize_records
 from agentcomm.protocol.auth import RoleKeys, derive_role_keys, new_master, role_label, roster
 from agentcomm.protocol.plan import needs_coordinator, plan_episodes
+from agentcomm.protocol.text import printable
 from agentcomm.transport.keys import ROLES
 from agentcomm.transport.runtime import RoleConfig, RoleFailure, Runtime
 from agentcomm.transport.session import SHM_ENV, Endpoints, endpoints, free_port
@@ -112,6 +113,7 @@ class Supervisor:
         self.env_error: str | None = None
         self.plan: dict | None = None
         self.lost: list[str] = []
+        self.rt: Runtime | None = None
         self.alive: dict[tuple[str, str], int] = {}
         self.last_heartbeat = time.monotonic()
         self.logdir = Path(tempfile.mkdtemp(prefix=f"agentcomm-{opts.run}-"))
@@ -230,8 +232,9 @@ class Supervisor:
             self.total = body.get("total", self.total) or self.total
         elif what == "failed":  # an attempt the environment gave up (agentcomm.roles.faults)
             self.failed.append([header.episode, body.get("step", 0)])
-        elif what == "error":
-            self.env_error = body.get("message", "unknown error")
+        elif what == "error":  # network text: escaped and attributed (issue 10)
+            self.env_error = ("the environment reported: "
+                              + printable(body.get("message", "unknown error")))
         elif what == "finished":
             self.finished = body
         elif what == "plan":
@@ -244,13 +247,35 @@ class Supervisor:
         role, ident, pid, _token = parts
         if role == "up":
             return
+        if not pid.isdigit() or int(pid) not in {c.proc.pid for c in self.children}:
+            # Not one of ours: the environment judges the roles started elsewhere.
+            if deleted and self.rt is not None:
+                self.rt.reject(f"{key}: liveliness token of no child of this up went away "
+                               "(ignored)")
+            return
         if deleted:
-            self.alive.pop((role, ident), None)
-            if self.finished is None:
-                label = role if ident == role else f"{role} {ident}"
-                self.lost.append(f"{label} (pid {pid}) lost its liveliness token")
+            if self.finished is None and self.rt is not None:
+                # issue 10: anyone on the network can withdraw a token it declared itself;
+                # a role is lost only when it no longer answers with a signed hello.
+                self.rt._tasks.append(self.rt.loop.create_task(
+                    self._confirm_lost(role, ident, pid)))
         else:
             self.alive[(role, ident)] = int(pid)
+
+    async def _confirm_lost(self, role: str, ident: str, pid: str) -> None:
+        rt = self.rt
+        try:
+            answers = await rt.hellos(1.5, rt.keys.config(role, ident))
+        except Exception:  # noqa: BLE001 - the session is closing: the run is ending anyway
+            return
+        label = role if ident == role else f"{role} {ident}"
+        if answers:
+            rt.reject(f"liveliness token {role}/{ident}/{pid} withdrawn while {label} answers "
+                      "its signed hello: not its token, or a forged withdrawal (ignored)")
+            return
+        self.alive.pop((role, ident), None)
+        if self.finished is None:
+            self.lost.append(f"{label} (pid {printable(pid, 20)}) lost its liveliness token")
 
     def where(self) -> str:
         inflight = self.failed or self.inflight or self.last_inflight
@@ -310,8 +335,7 @@ class Supervisor:
                 if self.finished is None and await self._a_child_failed():
                     continue
                 return UpOutcome(1, f"{self.lost[0]} {self.where()}"
-                                 + (f"; the environment reports: {self.env_error}"
-                                    if self.env_error else ""))
+                                 + (f"; {self.env_error}" if self.env_error else ""))
             silent = time.monotonic() - self.last_heartbeat
             limit = self.opts.timeout + 10.0
             if silent > limit:
@@ -349,6 +373,7 @@ async def _up(sup: Supervisor) -> UpOutcome:
     config = RoleConfig(role="up", ident="up", run=sup.opts.run, endpoints=own,
                         timeout=sup.opts.timeout, auth=sup.role_keys("up", "up"))
     async with Runtime(config) as rt:
+        sup.rt = rt
         for what in ("result", "progress", "error", "finished", "plan", "failed"):
             rt.subscribe(rt.keys.ctl(what), sup.on_ctl)
         rt.subscribe_liveliness(rt.keys.alive_all, sup.on_alive)

@@ -29,6 +29,7 @@ import zenoh
 
 from agentcomm.protocol.auth import AuthError, RoleKeys
 from agentcomm.protocol.framing import is_frame, pack_frame, unpack_frame
+from agentcomm.protocol.text import printable
 from agentcomm.transport.bridge import Bridge
 from agentcomm.transport.keys import Keys
 from agentcomm.transport.session import Endpoints, NetError, block_publisher, open_session
@@ -61,7 +62,8 @@ class RoleConfig:
 
 
 def log(label: str, message: str) -> None:
-    sys.stderr.write(f"[{label} pid {os.getpid()}] {message}\n")
+    """One line on stderr; text from the network in ``message`` is escaped (issue 10)."""
+    sys.stderr.write(f"[{label} pid {os.getpid()}] {printable(message)}\n")
     sys.stderr.flush()
 
 
@@ -87,6 +89,8 @@ class Runtime:
         self.auth = config.auth
         self._base = self.keys.base + "/"
         self.token = secrets.token_hex(8)  # announced in the signed hello (the claims)
+        self.env_watch: dict[str, Any] | None = None  # the environment a role serves
+        self._env_alive_sub = None
 
     # -- lifecycle ------------------------------------------------------------------------------
     async def __aenter__(self) -> Runtime:
@@ -258,8 +262,74 @@ class Runtime:
     def query_configs(self, timeout: float, key: str | None = None) -> list[dict[str, Any]]:
         """Every role's hello (claims, pid, token id) from the config queryables of this run
         (or of ``key``); a reply whose tags do not check out is rejected, as is one whose
-        claims name another role than its key."""
-        out = []
+        claims name another role than its key.  Blocks up to ``timeout``."""
+        out, bad = self._query(timeout, key)
+        for why in bad:
+            self.reject(why)
+        return out
+
+    async def hellos(self, timeout: float, key: str | None = None) -> list[dict[str, Any]]:
+        """:meth:`query_configs` without blocking the loop (the query runs in a thread)."""
+        out, bad = await self.loop.run_in_executor(None, self._query, timeout, key)
+        for why in bad:
+            self.reject(why)
+        return out
+
+    async def confirm_alive(self, role: str, ident: str, token: str,
+                            timeout: float = 1.5) -> bool:
+        """Whether the role still answers with the hello of token ``token``: a liveliness
+        token that went away while its role answers was withdrawn by someone else."""
+        try:
+            found = await self.hellos(timeout, self.keys.config(role, ident))
+        except Exception:  # noqa: BLE001 - a session closing under us: not alive
+            return False
+        return any(h.get("token") == token for h in found)
+
+    # -- the environment a role serves (issue 10: roles not kept exit after it) ------------------
+    def environment_changed(self, plan: dict[str, Any]) -> None:
+        """A new run's plan: watch that environment's liveliness token (its pid and token
+        are in the signed plan).  When it goes away (confirmed by its silence), a role the
+        environment did not keep (``--keep-roles``) exits saying why; a kept one waits for
+        the next run."""
+        self.env_watch = {"pid": plan.get("pid"), "token": plan.get("token"),
+                          "keep": bool(plan.get("keep_roles"))}
+        if self._env_alive_sub is None and self.session is not None:
+            bridge = Bridge(self.loop, self._on_env_alive, on_error=self.fail)
+            self._env_alive_sub = bridge.subscribe_liveliness(
+                self.session, f"{self.keys.base}/alive/env/**")
+            self._declared.append(self._env_alive_sub)
+
+    def _on_env_alive(self, key: str, _payload: bytes, deleted: bool) -> None:
+        w = self.env_watch
+        parsed = self.keys.parse_alive(key)
+        if not deleted or w is None or parsed is None:
+            return
+        _, _, pid, token = parsed
+        if pid != w["pid"] or token != w["token"]:
+            self.reject(f"{key}: liveliness token that the environment did not announce "
+                        "went away (ignored)")
+            return
+        self._tasks.append(self.loop.create_task(self._env_gone(pid, token)))
+
+    async def _env_gone(self, pid: int, token: str) -> None:
+        if await self.confirm_alive("env", "env", token):
+            self.reject(f"the environment's liveliness token (pid {pid}) was withdrawn but the "
+                        "environment still answers: forged withdrawal, ignored")
+            return
+        w = self.env_watch
+        if w is None or w["token"] != token:
+            return  # a newer run has begun meanwhile
+        if w["keep"]:
+            log(self.config.label, f"the environment (pid {pid}) is gone; kept for the next "
+                                   "run (--keep-roles)")
+            return
+        self.fail(RoleFailure(f"the environment (pid {pid}) is gone and did not keep this "
+                              "role (no --keep-roles): exiting"))
+
+    def _query(self, timeout: float, key: str | None) -> tuple[list[dict[str, Any]],
+                                                                list[str]]:
+        out: list[dict[str, Any]] = []
+        bad: list[str] = []
         # Every role's queryable must answer: the default target (BEST_MATCHING) asks one.
         replies = self.session.get(key or self.keys.config_all(),
                                    target=zenoh.QueryTarget.ALL,
@@ -269,6 +339,8 @@ class Runtime:
             if reply.ok is None:
                 continue
             k, payload = str(reply.ok.key_expr), reply.ok.payload.to_bytes()
+            if k == self.keys.config(self.config.role, self.config.ident):
+                continue  # our own hello
             why = self.check(k, payload)
             if why is None:
                 try:
@@ -280,10 +352,10 @@ class Runtime:
                         why = (f"bad hello: claims of {body.get('role')} {body.get('id')} on "
                                f"{k} (spoofed_sender)")
             if why is not None:
-                self.reject(f"{k}: {why}")
+                bad.append(f"{k}: {why}")
                 continue
             out.append(body)
-        return out
+        return out, bad
 
     # -- errors ---------------------------------------------------------------------------------
     def fail(self, exc: BaseException) -> None:

@@ -99,7 +99,7 @@ class Up:
             for reply in session.liveliness().get(f"agentcomm/{self.run}/alive/**",
                                                   timeout=5):
                 if reply.ok is not None:
-                    role, ident, pid = str(reply.ok.key_expr).split("/alive/")[1].split("/")
+                    role, ident, pid = str(reply.ok.key_expr).split("/alive/")[1].split("/")[:3]
                     pids[role if role != "agent" else f"agent {ident}"] = int(pid)
         finally:
             session.close()

@@ -120,11 +120,17 @@ def test_ctrl_c_stops_everything(no_orphans) -> None:
 
 
 def test_missing_role_times_out_clearly(no_orphans) -> None:
-    """Roles not started here and never started elsewhere: a clear timeout, not a hang."""
-    up = subprocess.run(
-        [sys.executable, "-m", "agentcomm.cli", "up", "--task", "nav", "--roles",
-         "env,proxy", "--timeout", "2", "--no-record"],
-        capture_output=True, text=True, timeout=60, env={**os.environ, "COLUMNS": "250"})
+    """Roles not started here and never started elsewhere: a clear timeout, not a hang.
+    (Part of the roles shares the run with roles elsewhere: they need one run key, or
+    --insecure; without either, up says so at once, issue 10.)"""
+    base = [sys.executable, "-m", "agentcomm.cli", "up", "--task", "nav", "--roles",
+            "env,proxy", "--timeout", "2", "--no-record"]
+    env = {**os.environ, "COLUMNS": "250"}
+    env.pop("AGENTCOMM_RUN_KEY", None)
+    nokey = subprocess.run(base, capture_output=True, text=True, timeout=60, env=env)
+    assert nokey.returncode == 2 and "--run-key" in nokey.stderr, nokey.stderr
+    up = subprocess.run(base + ["--insecure"], capture_output=True, text=True, timeout=60,
+                        env=env)
     assert up.returncode == 1
     text = " ".join(up.stderr.split())
     assert "timed out waiting for roles" in text and "agent 0" in text, text

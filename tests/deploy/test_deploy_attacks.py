@@ -1,0 +1,77 @@
+"""The attacks of issue 10 against running runs (tests/deploy/attackers.py makes them).
+
+Every attack, against every setup, must either leave the results identical to ``bench`` or
+fail the run with a message naming the forgery; none may end with exit 0 and other results.
+
+* the default setup: ``agentcomm up`` with the run key it makes itself, an attacker on its
+  Zenoh network with no key;
+* an insider: the attacker holds one agent's key file (a compromised agent host) and signs
+  with it whatever it may not say;
+* the secured setup (``agentcomm security init``): see test_deploy_secure_init.py.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+
+import pytest
+from attackers import Attacker
+from deploy_helpers import free_port, reference, wait_port, zenoh_client
+
+from agentcomm.protocol.auth import RoleKeys, derive_role_keys, roster
+from agentcomm.settings import ChannelSettings
+
+pytestmark = pytest.mark.net
+
+UP = ["--task", "nav", "--method", "resilient", "--loss", "0.3", "--episodes", "3",
+      "--concurrency", "2", "--no-record", "--json", "--timeout", "20"]
+
+
+def _attacked_up(procs, tmp_path, keys: RoleKeys | None, up_args: list[str],
+                 env: dict[str, str]) -> tuple[subprocess.Popen, str, Attacker]:
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    run = procs.run_id("atk")
+    up = procs.start("up", ["up", "--run", run, "--listen", ep, *UP, *up_args],
+                     stdout=subprocess.PIPE, env=env)
+    wait_port(port)
+    session = zenoh_client(ep)
+    attacker = Attacker(session, run, keys=keys).start()
+    try:
+        out, _ = up.communicate(timeout=180)
+        out = out.decode()
+    finally:
+        attacker.close()
+        session.close()
+    return up, out, attacker
+
+
+def _check(up, out: str, attacker: Attacker, procs) -> None:
+    log = procs.log("up")
+    assert up.returncode == 0, log[-3000:]
+    assert json.loads(out)["episodes"] == reference("nav", "resilient",
+                                                    ChannelSettings(loss=0.3), 3)
+    assert "PWNED" not in log and "\x1b" not in log, log[-2000:]
+    for what in ("start", "rx", "stop", "error", "tx", "alive", "replay"):
+        assert attacker.sent.get(what, 0) > 0, (what, attacker.sent)
+    rejected = attacker.rejected()
+    assert rejected.get("bad_tag", 0) > 0, rejected
+
+
+def test_attacks_on_the_default_setup_change_nothing(procs, tmp_path) -> None:
+    """up with the key it makes itself; the attacker has no key."""
+    up, out, attacker = _attacked_up(procs, tmp_path, None, [], {"AGENTCOMM_RUN_KEY": ""})
+    _check(up, out, attacker, procs)
+
+
+def test_a_compromised_agent_can_sign_only_as_itself(procs, tmp_path) -> None:
+    """The attacker holds agent 1's key file (derived from the run's master, as security
+    init writes it): starts, stops, deliveries and other senders' copies it signs with it
+    are rejected just the same."""
+    master = json.loads(procs.run_key.read_text())
+    stolen = derive_role_keys(bytes.fromhex(master["master"]), "agent-1",
+                              roster(master["agents"]))
+    up, out, attacker = _attacked_up(procs, tmp_path, stolen,
+                                     ["--run-key", str(procs.run_key)], {})
+    _check(up, out, attacker, procs)
