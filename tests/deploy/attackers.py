@@ -19,6 +19,7 @@ attacker made up (or stole: ``keys``), so both the "no tag" and the "wrong tag" 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import threading
 import time
@@ -107,10 +108,8 @@ class Attacker:
             except Exception:  # noqa: BLE001 - the stolen keys may not publish here
                 stolen = self.stolen
                 fake_as = RoleKeys(signer, stolen.pairs)  # its keys, claiming another role
-                try:
+                with contextlib.suppress(Exception):
                     variants.append(fake_as.seal(full, key, message))
-                except Exception:  # noqa: BLE001
-                    pass
         for v in variants:
             self.session.put(full, v)
         self.sent[what] = self.sent.get(what, 0) + len(variants)
@@ -199,10 +198,8 @@ class Attacker:
         self.stop.set()
         self.thread.join(timeout=10)
         for s in self.subs:
-            try:
+            with contextlib.suppress(Exception):
                 s.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
 
     def rejected(self) -> dict[str, int]:
         """Rejections by kind, summed over the roles' published reports."""
