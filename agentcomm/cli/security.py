@@ -47,6 +47,8 @@ def role_keys(run_key: str | None, insecure: bool, role: str, ident: str):
         fail("--run-key and --insecure exclude each other: choose one")
     if insecure:
         return None
+    if not run_key:  # a security init directory: the role's key file beside its config
+        run_key = beside_config(f"{role_label(role, ident)}.run.key")
     if not run_key:
         fail("no run key: give --run-key FILE (agentcomm security init DIR writes one per "
              "role) or --insecure to run unauthenticated")
@@ -56,9 +58,24 @@ def role_keys(run_key: str | None, insecure: bool, role: str, ident: str):
         fail(f"--run-key {run_key}: {exc}")
 
 
+def beside_config(name: str) -> str | None:
+    """``name`` in the directory of the --zenoh-config file in force, if it exists there
+    (``agentcomm security init`` puts each role's files side by side)."""
+    from agentcomm.transport.security import config_path
+    p = config_path()
+    if p is None or not (p.parent / name).is_file():
+        return None
+    return str(p.parent / name)
+
+
 def master_key(run_key: str | None) -> tuple[bytes, int] | None:
-    """(master, agents) of a master key file given to ``up`` (None: none given)."""
+    """(master, agents) of a master key file given to ``up`` (None: none given); beside an
+    ``up.json5`` of ``security init``, its ``run.key``."""
     import json
+
+    from agentcomm.transport.security import config_path
+    if not run_key and (config_path() or Path()).name == "up.json5":
+        run_key = beside_config("run.key")
     if not run_key:
         return None
     try:

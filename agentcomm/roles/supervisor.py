@@ -34,6 +34,7 @@ from agentcomm.protocol.plan import needs_coordinator, plan_episodes
 from agentcomm.protocol.text import printable
 from agentcomm.transport.keys import ROLES
 from agentcomm.transport.runtime import RoleConfig, RoleFailure, Runtime
+from agentcomm.transport.security import ENV_VAR, role_config
 from agentcomm.transport.session import SHM_ENV, Endpoints, endpoints, free_port
 from agentcomm.wire import WireError, decode_control
 
@@ -143,7 +144,9 @@ class Supervisor:
         o = self.opts
         if o.connect:
             return endpoints(None, o.connect, mode="client"), list(o.connect)
-        listen = list(o.listen) or [f"tcp/127.0.0.1:{free_port()}"]
+        from agentcomm.transport.security import listens_tls
+        proto = "tls" if listens_tls() else "tcp"  # a secured config: TLS only (issue 10)
+        listen = list(o.listen) or [f"{proto}/127.0.0.1:{free_port()}"]
         kids = [e.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]") for e in listen]
         return Endpoints(mode="router", listen=tuple(listen)), kids
 
@@ -178,12 +181,16 @@ class Supervisor:
             else:
                 fds = (self._key_pipe(role, ident),)
                 auth = ["--run-key", f"/dev/fd/{fds[0]}"]
+            child_env = env
+            own = role_config(role_label(role, ident))
+            if own is not None:  # security init: each child its own certificate and user
+                child_env = {**env, ENV_VAR: str(own)}
             try:
                 with open(log_path, "wb") as fh:
                     proc = subprocess.Popen(
                         [sys.executable, "-m", PACKAGES[role], *args, *common, *auth],
                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=fh,
-                        start_new_session=True, env=env, pass_fds=fds)
+                        start_new_session=True, env=child_env, pass_fds=fds)
             finally:
                 for fd in fds:
                     os.close(fd)

@@ -109,6 +109,23 @@ def base_config() -> zenoh.Config:
     return load(p) if p is not None else zenoh.Config()
 
 
+def listens_tls() -> bool:
+    """Whether the config in force has a TLS listen certificate (then ``up`` listens on
+    ``tls/`` only: a secured directory's ACL admits no plain-TCP session)."""
+    p = config_path()
+    return p is not None and bool(_get(load(p), "transport/link/tls/listen_certificate"))
+
+
+def role_config(label: str) -> Path | None:
+    """The config of role ``label`` beside an ``up.json5`` of ``agentcomm security init``
+    (``DIR/<label>.json5``): ``up`` starts each child with its own (issue 10)."""
+    p = config_path()
+    if p is None or p.name != "up.json5":
+        return None
+    own = p.parent / f"{label}.json5"
+    return own if own.is_file() else None
+
+
 def uses_password(config: zenoh.Config) -> bool:
     return _get(config, "transport/auth/usrpwd/user") is not None
 

@@ -7,13 +7,16 @@ fail the run with a message naming the forgery; none may end with exit 0 and oth
   Zenoh network with no key;
 * an insider: the attacker holds one agent's key file (a compromised agent host) and signs
   with it whatever it may not say;
-* the secured setup (``agentcomm security init``): see test_deploy_secure_init.py.
+* the secured setup (``agentcomm security init``, ``up --zenoh-config DIR/up.json5``): an
+  outsider cannot even connect (test_deploy_security.py); the attacker here is an insider
+  with agent 1's certificate, password and run key.
 """
 
 from __future__ import annotations
 
 import json
 import subprocess
+import sys
 
 import pytest
 from attackers import Attacker
@@ -29,14 +32,18 @@ UP = ["--task", "nav", "--method", "resilient", "--loss", "0.3", "--episodes", "
 
 
 def _attacked_up(procs, tmp_path, keys: RoleKeys | None, up_args: list[str],
-                 env: dict[str, str]) -> tuple[subprocess.Popen, str, Attacker]:
+                 env: dict[str, str], secure=None) -> tuple[subprocess.Popen, str, Attacker]:
     port = free_port()
-    ep = f"tcp/127.0.0.1:{port}"
+    ep = f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}"
     run = procs.run_id("atk")
     up = procs.start("up", ["up", "--run", run, "--listen", ep, *UP, *up_args],
                      stdout=subprocess.PIPE, env=env)
     wait_port(port)
-    session = zenoh_client(ep)
+    if secure is None:
+        session = zenoh_client(ep)
+    else:  # an insider: agent 1's own certificate and password
+        from test_deploy_security import client
+        session = client(secure, port, "agent-1")
     attacker = Attacker(session, run, keys=keys).start()
     try:
         out, _ = up.communicate(timeout=180)
@@ -47,7 +54,7 @@ def _attacked_up(procs, tmp_path, keys: RoleKeys | None, up_args: list[str],
     return up, out, attacker
 
 
-def _check(up, out: str, attacker: Attacker, procs) -> None:
+def _check(up, out: str, attacker: Attacker, procs, need_bad_tag: bool = True) -> None:
     log = procs.log("up")
     assert up.returncode == 0, log[-3000:]
     assert json.loads(out)["episodes"] == reference("nav", "resilient",
@@ -56,7 +63,7 @@ def _check(up, out: str, attacker: Attacker, procs) -> None:
     for what in ("start", "rx", "stop", "error", "tx", "alive", "replay"):
         assert attacker.sent.get(what, 0) > 0, (what, attacker.sent)
     rejected = attacker.rejected()
-    assert rejected.get("bad_tag", 0) > 0, rejected
+    assert not need_bad_tag or rejected.get("bad_tag", 0) > 0, rejected
 
 
 def test_attacks_on_the_default_setup_change_nothing(procs, tmp_path) -> None:
@@ -75,3 +82,17 @@ def test_a_compromised_agent_can_sign_only_as_itself(procs, tmp_path) -> None:
     up, out, attacker = _attacked_up(procs, tmp_path, stolen,
                                      ["--run-key", str(procs.run_key)], {})
     _check(up, out, attacker, procs)
+
+
+def test_attacks_on_the_secured_setup_change_nothing(procs, tmp_path) -> None:
+    d = tmp_path / "secure"
+    r = subprocess.run([sys.executable, "-m", "agentcomm.cli", "security", "init", str(d),
+                        "--agents", "4"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    stolen = RoleKeys.from_json((d / "agent-1.run.key").read_text(), want="agent-1")
+    up, out, attacker = _attacked_up(procs, tmp_path, stolen,
+                                     ["--zenoh-config", str(d / "up.json5")],
+                                     {"AGENTCOMM_RUN_KEY": ""}, secure=d)
+    # The ACL drops most forgeries at the router; agent 1's own keys (tx/1, act/1) are the
+    # only ones its forgeries reach roles on, and those are rejected for their tags.
+    _check(up, out, attacker, procs, need_bad_tag=False)
