@@ -1,25 +1,56 @@
-# Override for docker/compose.yaml: every role gets the directory SECURE_DIR (default
-# docker/secure, made with the commands of docs/security.md: ca.pem, router.pem, router.key,
-# tls.json5) read-only at /config.  Use with ZENOH_PROTO=tls and ZENOH_CONFIG=/config/tls.json5:
+# Override for docker/compose.yaml: a secured run with a directory of `agentcomm security init`
+# (docs/security.md) mounted read-only at /config in every service, each role with its own
+# certificate, user, Zenoh config and run key (found beside its config):
 #
-#   ZENOH_PROTO=tls ZENOH_CONFIG=/config/tls.json5 docker compose -f docker/compose.yaml \
-#       -f docker/compose.tls.yaml up --build --abort-on-container-exit --exit-code-from environment
+#   agentcomm security init docker/secure --agents 4 --host router
+#   ZENOH_PROTO=tls docker compose -f docker/compose.yaml -f docker/compose.tls.yaml \
+#       up --build --abort-on-container-exit --exit-code-from environment
 #
-# The router's certificate must name `router` (the service name the others connect to).
+# `--host router`: the router's certificate must name the service the others connect to.
 
 x-secure: &secure
   volumes:
     - ${SECURE_DIR:-./secure}:/config:ro
 
 services:
-  router: *secure
+  router:
+    <<: *secure
+    environment:
+      AGENTCOMM_ZENOH_CONFIG: /config/router.json5
   proxy:
     volumes:
       - ${SECURE_DIR:-./secure}:/config:ro
       - recordings:/data
-  environment: *secure
-  coordinator: *secure
-  agent-0: *secure
-  agent-1: *secure
-  agent-2: *secure
-  agent-3: *secure
+    environment:
+      AGENTCOMM_ZENOH_CONFIG: /config/proxy.json5
+      AGENTCOMM_INSECURE: "0"
+  environment:
+    <<: *secure
+    environment:
+      AGENTCOMM_ZENOH_CONFIG: /config/env.json5
+      AGENTCOMM_INSECURE: "0"
+  coordinator:
+    <<: *secure
+    environment:
+      AGENTCOMM_ZENOH_CONFIG: /config/coordinator.json5
+      AGENTCOMM_INSECURE: "0"
+  agent-0:
+    <<: *secure
+    environment:
+      AGENTCOMM_ZENOH_CONFIG: /config/agent-0.json5
+      AGENTCOMM_INSECURE: "0"
+  agent-1:
+    <<: *secure
+    environment:
+      AGENTCOMM_ZENOH_CONFIG: /config/agent-1.json5
+      AGENTCOMM_INSECURE: "0"
+  agent-2:
+    <<: *secure
+    environment:
+      AGENTCOMM_ZENOH_CONFIG: /config/agent-2.json5
+      AGENTCOMM_INSECURE: "0"
+  agent-3:
+    <<: *secure
+    environment:
+      AGENTCOMM_ZENOH_CONFIG: /config/agent-3.json5
+      AGENTCOMM_INSECURE: "0"

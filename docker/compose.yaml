@@ -15,8 +15,10 @@
 #   LATENCY_MS LOSS BANDWIDTH ASYNC_STEPS STALE_STEPS CONFLICT STEP_MS
 #                the impairments, given to the proxy only               default: clean
 #   ZENOH_PROTO  tcp | tls: the protocol of the router's endpoint        default: tcp
-#   ZENOH_CONFIG a JSON5 Zenoh config inside the containers, e.g. /config/tls.json5; mount
-#                the directory with docker/compose.tls.yaml (docs/security.md)   default: none
+#   ZENOH_CONFIG a JSON5 Zenoh config inside the containers                 default: none
+#   INSECURE     1: the roles run without a run key (unauthenticated; the compose network
+#                is private to this project); docker/compose.tls.yaml secures the run with
+#                a directory of `agentcomm security init` (docs/security.md)  default: 1
 #
 # The roles find each other through the router (explicit endpoints, multicast scouting off).
 # The run uses four agents: one service per agent id (agent-0 .. agent-3).
@@ -31,6 +33,7 @@ x-role: &role
   networks: [agentcomm]
   environment:
     AGENTCOMM_ZENOH_CONFIG: ${ZENOH_CONFIG:-}
+    AGENTCOMM_INSECURE: ${INSECURE:-1}
   depends_on:
     router:
       condition: service_healthy

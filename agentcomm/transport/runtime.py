@@ -316,9 +316,12 @@ class Runtime:
             self.reject(f"the environment's liveliness token (pid {pid}) was withdrawn but the "
                         "environment still answers: forged withdrawal, ignored")
             return
+        # Its last messages (ctl/stop at the end of a run) may still be on their way: the
+        # token's withdrawal and the data travel separately.
+        await asyncio.sleep(0.5)
         w = self.env_watch
-        if w is None or w["token"] != token:
-            return  # a newer run has begun meanwhile
+        if w is None or w["token"] != token or self.stop.is_set():
+            return  # a newer run has begun meanwhile, or the run ended normally
         if w["keep"]:
             log(self.config.label, f"the environment (pid {pid}) is gone; kept for the next "
                                    "run (--keep-roles)")

@@ -239,6 +239,9 @@ def test_tls_override_mounts_the_secure_directory_everywhere() -> None:
         # An override replaces a service's volumes list: the proxy keeps its recordings.
         for v in base["services"][name].get("volumes", []):
             assert v in svc["volumes"], (name, v)
+        # Each role its own config of `agentcomm security init` (issue 10).
+        label = {"environment": "env"}.get(name, name)
+        assert svc["environment"]["AGENTCOMM_ZENOH_CONFIG"] == f"/config/{label}.json5"
     cmds = commands({"ZENOH_PROTO": "tls"})
     assert option(cmds["router"], "--listen") == ["tls/0.0.0.0:7447"]
     assert all(option(c, "--connect") == ["tls/router:7447"]
@@ -317,12 +320,12 @@ def _wait_port(port: int, seconds: float) -> None:
 @pytest.mark.parametrize("proto", ["tcp", "tls"])
 def test_compose_commands_run_on_loopback(proto, procs, tmp_path) -> None:
     """The services' commands as they are (plus --json for the environment, to compare),
-    with ``router`` -> 127.0.0.1, the volume -> a temporary directory, and for TLS the
-    secure directory made with docs/security.md's commands as the override mounts it."""
-    import shutil
+    with ``router`` -> 127.0.0.1, the volume -> a temporary directory, and for TLS a
+    directory of ``agentcomm security init`` with each service's config as the override
+    gives it (its run key found beside it)."""
     import subprocess
 
-    from deploy_helpers import reference, write_doc_files
+    from deploy_helpers import AGENTCOMM, reference
 
     from agentcomm.settings import ChannelSettings
 
@@ -332,16 +335,16 @@ def test_compose_commands_run_on_loopback(proto, procs, tmp_path) -> None:
            "TIMEOUT": "30", "ZENOH_PROTO": proto}
     data = tmp_path / "data"
     data.mkdir()
-    extra = {}
+    extra: dict[str, dict[str, str]] = {}
     if proto == "tls":
-        if shutil.which("openssl") is None:
-            pytest.skip("openssl is needed to make the test certificates")
         secure = tmp_path / "secure"
-        secure.mkdir()
-        write_doc_files(secure, make_pki=True)
-        extra = {"AGENTCOMM_ZENOH_CONFIG": interpolate(
-            compose()["services"]["proxy"]["environment"]["AGENTCOMM_ZENOH_CONFIG"],
-            {"ZENOH_CONFIG": str(secure / "tls.json5")})}
+        r = subprocess.run(AGENTCOMM + ["security", "init", str(secure), "--agents", "4"],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stderr
+        over = yaml.safe_load((DOCKER / "compose.tls.yaml").read_text())["services"]
+        extra = {name: {k: v.replace("/config/", f"{secure}/")
+                        for k, v in svc["environment"].items()} | {"AGENTCOMM_RUN_KEY": ""}
+                 for name, svc in over.items()}
 
     def local(cmd: list[str]) -> list[str]:
         return [a.replace(f"{proto}/router:7447", f"{proto}/127.0.0.1:{port}")
@@ -349,12 +352,13 @@ def test_compose_commands_run_on_loopback(proto, procs, tmp_path) -> None:
                  .replace("/data/", f"{data}/") for a in cmd]
 
     cmds = {name: local(cmd) for name, cmd in commands(env).items()}
-    procs.start("router", cmds.pop("router"), env=extra)
+    procs.start("router", cmds.pop("router"), env=extra.get("router"))
     _wait_port(port, 15)
     env_cmd = cmds.pop("environment") + ["--json"]
     for name, cmd in cmds.items():
-        procs.start(name, cmd, env=extra)
-    envp = procs.start("environment", env_cmd, stdout=subprocess.PIPE, env=extra)
+        procs.start(name, cmd, env=extra.get(name))
+    envp = procs.start("environment", env_cmd, stdout=subprocess.PIPE,
+                       env=extra.get("environment"))
     try:
         out, _ = envp.communicate(timeout=90)
     except subprocess.TimeoutExpired:
