@@ -112,7 +112,8 @@ class Runtime:
         # are made for that key, and the receiver checks them against it.
         q = self.session.declare_queryable(own, lambda query: query.reply(own, hello))
         self._declared.append(q)
-        if self.config.role != "up":  # the supervisor ends the run itself
+        # The supervisor ends the run itself; the environment is the one that says stop.
+        if self.config.role not in ("up", "env"):
             stop_bridge = Bridge(self.loop, self._checked(self._on_stop))
             self._declared.append(stop_bridge.subscribe(self.session, self.keys.ctl("stop")))
         return self
