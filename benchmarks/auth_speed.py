@@ -5,6 +5,11 @@ Prints microseconds per message for a DATA copy on ``tx`` (one tag), a delivery 
 the cost of decoding the same message, so the ratio says what authentication adds.
 
     python benchmarks/auth_speed.py [--agents 4] [--n 20000]
+    python benchmarks/auth_speed.py --net [--task nav] [--episodes 16] [--concurrency 8]
+
+``--net`` also runs the same networked sweep through ``up`` with the run key and with
+``--insecure``, alternating (A B A B) so that the machine's load hits both alike, and prints
+the loop's episode-steps per second of each and their ratio.
 """
 
 from __future__ import annotations
@@ -33,11 +38,47 @@ def per_call(fn, n: int) -> float:
     return (time.process_time() - t0) / n * 1e6
 
 
+def net(task: str, episodes: int, concurrency: int, rounds: int) -> None:
+    from agentcomm.bench.conditions import BenchSettings
+    from agentcomm.roles.supervisor import UpOptions, run_up
+    from agentcomm.settings import ChannelSettings
+    from agentcomm.tasks import make_task
+    from agentcomm.transport.keys import new_run_id
+    settings = BenchSettings(tasks=(task,), methods=("full",),
+                             channel=ChannelSettings(loss=0.5), episodes=episodes)
+    rates: dict[bool, list[float]] = {True: [], False: []}
+    results = {}
+    for _ in range(rounds):
+        for insecure in (False, True):
+            out = run_up(UpOptions(settings=settings, run=new_run_id(), insecure=insecure,
+                                   concurrency=concurrency))
+            if out.code != 0:
+                raise SystemExit(f"up failed: {out.message}")
+            steps = len(out.results.episodes) * make_task(task).n_steps
+            rates[insecure].append(steps / out.results.seconds)
+            results[insecure] = [r.performance for r in out.results.episodes]
+    auth, plain = (sum(rates[k]) / len(rates[k]) for k in (False, True))
+    print(f"networked {task}, {2 * episodes} episodes, concurrency {concurrency}, "
+          f"{rounds} rounds each (steps/s of the environment's loop)")
+    print(f"  with the run key: {auth:8.0f} steps/s  {[round(x) for x in rates[False]]}")
+    print(f"  --insecure:       {plain:8.0f} steps/s  {[round(x) for x in rates[True]]}")
+    print(f"  ratio authenticated / insecure: {auth / plain:.3f}; results identical: "
+          f"{results[False] == results[True]}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--agents", type=int, default=4)
     ap.add_argument("--n", type=int, default=20000)
+    ap.add_argument("--net", action="store_true")
+    ap.add_argument("--task", default="nav")
+    ap.add_argument("--episodes", type=int, default=16)
+    ap.add_argument("--concurrency", type=int, default=8)
+    ap.add_argument("--rounds", type=int, default=2)
     a = ap.parse_args()
+    if a.net:
+        net(a.task, a.episodes, a.concurrency, a.rounds)
+        return
     master, peers = new_master(), roster(a.agents)
     agent, proxy = (derive_role_keys(master, x, peers) for x in ("agent-1", "proxy"))
     env = derive_role_keys(master, "env", peers)
