@@ -58,8 +58,8 @@ class Proxy:
             self.episodes.clear()
             self.guards.clear()
             self.finished.clear()
-            self.early.clear()
-            self.n_early = 0
+            # self.early stays: copies of the new run's first episodes can arrive before
+            # its plan does (they come from the senders, the plan from the environment).
             self.digests.clear()
             self.acks.clear()
             self.rt.environment_changed(body)
