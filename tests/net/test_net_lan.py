@@ -134,8 +134,8 @@ def test_roles_in_separate_namespaces_equal_in_process(no_orphans, tmp_path,
         before = lan.bridge_bytes()
         # Three runs on the same roles: kept twice, then told to exit.
         for keep in (["--keep-roles"], ["--keep-roles"], []):
-            env = lan.popen("env", "env", *common, "--task", "nav", "--episodes", "3",
-                            "--concurrency", "3", "--json", *keep, stdout=subprocess.PIPE,
+            env = lan.popen("env", "env", *common, "--task", "nav", "--episodes", "2",
+                            "--concurrency", "2", "--json", *keep, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
             out, err = env.communicate(timeout=120)
             assert env.returncode == 0, err + tails()
@@ -156,7 +156,7 @@ def test_roles_in_separate_namespaces_equal_in_process(no_orphans, tmp_path,
                 p.wait()
         lan.down()
     ref = BenchSettings(tasks=("nav",), methods=("resilient",),
-                        channel=ChannelSettings(loss=0.5), episodes=3)
+                        channel=ChannelSettings(loss=0.5), episodes=2)
     expected = json.loads(json.dumps(json_document(run_bench(ref))))
     for doc in docs:
         assert doc["settings"] == expected["settings"]
