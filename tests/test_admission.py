@@ -54,3 +54,14 @@ def test_network_text_is_printable() -> None:
     assert printable("plain text") == "plain text"
     assert printable("x" * 5000, limit=10) == "x" * 10 + "..."
     assert printable(123) == "123"
+
+
+def test_rejections_of_issue_10_have_their_own_kinds() -> None:
+    from agentcomm.protocol.hostile import classify
+    assert classify("k: bad tag: not signed by env (forged or altered message on ctl/start)") \
+        == "bad_tag"
+    assert classify("k: unauthenticated message (wire version 1, no tag)") == "bad_tag"
+    assert classify("k: start of episode 3 is not in the published plan (forged, ...)") \
+        == "not_planned"
+    assert classify("k: liveliness token that no role announced in its hello went away") \
+        == "fake_token"

@@ -31,7 +31,10 @@ PROXY = 0xFFFF  # the proxy's node id on the wire (agentcomm.protocol.lockstep.P
 
 #: (kind, words any of which in a rejection reason mark it), first match wins.
 KINDS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("bad_tag", ("bad tag", "unauthenticated message")),  # issue 10: authentication
+    # issue 10: authentication, the published plan, liveliness tokens no hello announced
+    ("bad_tag", ("bad tag", "unauthenticated message")),
+    ("not_planned", ("not in the published plan", "before any plan")),
+    ("fake_token", ("liveliness token",)),
     ("truncated", ("truncated",)),
     ("frame", ("frame",)),
     ("bad_magic", ("bad magic",)),

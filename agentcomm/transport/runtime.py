@@ -369,6 +369,7 @@ class Runtime:
 
     def reject(self, why: str) -> None:
         """Count and log (rate-limited) a malformed or unexpected message; never crash."""
+        why = printable(why, 600)  # reasons quote network text; they are logged and published
         self.bad_messages += 1
         kind = self.rejections.add(why)
         now = time.monotonic()
