@@ -196,10 +196,13 @@ class Environment:
                 raise WireError(f"action without an integer step ({t!r})")
             sent = self.digests.get(header.episode)
             if body.get("d") != sent:
-                self.rt.fail(Forgery(
-                    f"forgery: agent {agent} acted in episode {header.episode} on a spec of "
-                    f"digest {printable(body.get('d'), 40)}, but the environment sent {sent} "
-                    "(a start the environment did not send reached that agent)"))
+                why = (f"agent {agent} acted in episode {header.episode} on a spec of digest "
+                       f"{printable(body.get('d'), 40)}, but the environment sent {sent}")
+                if self.rt.auth is None:  # unauthenticated: anyone may have sent it
+                    raise ProtocolError(f"{why} (forged action?)")
+                # Signed by the agent: it really ran a spec this environment did not send.
+                self.rt.fail(Forgery(f"forgery: {why} (a start the environment did not "
+                                     "send reached that agent)"))
                 return
             if ep.on_action(agent, t, unpack_array(body["a"])):
                 fut = self.act_futs.get(header.episode)
@@ -229,6 +232,10 @@ class Environment:
             acks = body.get("acks") if isinstance(body.get("acks"), dict) else {}
             wrong = {"proxy": body.get("d")} if body.get("d") != sent else {}
             wrong.update({f"sender {k}": v for k, v in acks.items() if v != sent})
+            if wrong and self.rt.auth is None:  # unauthenticated: anyone may have sent it
+                self.rt.reject(f"{key}: load report of episode {header.episode} acknowledges "
+                               "another spec (forged report?)")
+                return
             if wrong:
                 self.rt.fail(Forgery(
                     f"forgery: in episode {header.episode} "

@@ -152,10 +152,10 @@ class Proxy:
             if header.kind is not Kind.END_OF_STEP or type(t) is not int:
                 raise WireError(f"expected END_OF_STEP with an integer step, got "
                                 f"{header.kind.name} t={t!r}")
-            acks = self.acks.get(header.episode)
-            if acks is not None:  # the spec digest this sender acknowledges (issue 10)
-                acks.setdefault(sender, str(body.get("d")))
             res = ep.on_end(header.sender, t)
+            acks = self.acks.get(header.episode)
+            if acks is not None:  # the spec digest this sender acknowledges (issue 10),
+                acks.setdefault(sender, str(body.get("d")))  # from an END_OF_STEP taken
         except (WireError, ProtocolError, KeyError, IndexError, ValueError) as exc:
             self.rt.reject(f"{key} (episode {header.episode}): {type(exc).__name__}: {exc}")
             return
