@@ -181,6 +181,27 @@ class Environment:
                 if self.rt.error is not None or self.rt.stop.is_set():
                     raise
 
+    async def plan_taken(self) -> None:
+        """Wait until every required role's hello says it has taken this run's plan: only
+        then do starts go out.  Zenoh does not keep the order of messages on different keys,
+        and a kept role must have forgotten the previous run before this run's first start
+        or observation reaches it."""
+        nonce = self.plan_body["nonce"]
+        deadline = time.monotonic() + self.timeout
+        while True:
+            took = {(str(h.get("role")), str(h.get("id"))) for h in await self.rt.hellos(1.0)
+                    if h.get("plan") == nonce}
+            missing = self.required - took
+            if not missing:
+                return
+            if time.monotonic() > deadline:
+                names = sorted(r if r == i else f"{r} {i}" for r, i in missing)
+                raise RoleFailure(f"roles {', '.join(names)} did not take the run's plan "
+                                  f"within {self.timeout:g} s")
+            self.rt.put(self.keys.ctl("plan"), control(0, 0, ENVIRONMENT, BROADCAST,
+                                                       self.plan_body))
+            await asyncio.sleep(0.1)
+
     # -- messages -------------------------------------------------------------------------------
     def on_act(self, key: str, payload: bytes) -> None:
         try:
@@ -372,6 +393,7 @@ async def run(config: RoleConfig) -> tuple[int, BenchResults | None]:
                 "nonce": secrets.token_hex(8), "pid": os.getpid(), "token": rt.token,
                 "keep_roles": not opts.get("stop_roles", True)}
             rt.put(rt.keys.ctl("plan"), control(0, 0, ENVIRONMENT, BROADCAST, env.plan_body))
+            await env.plan_taken()
             log(config.label, f"running {len(plan_episodes(settings))} episodes, "
                               f"concurrency {env.concurrency}, clock {env.clock}")
             started = time.perf_counter()

@@ -90,6 +90,7 @@ class Runtime:
         self._base = self.keys.base + "/"
         self.token = secrets.token_hex(8)  # announced in the signed hello (the claims)
         self.env_watch: dict[str, Any] | None = None  # the environment a role serves
+        self.plan_nonce: str | None = None  # the plan taken, announced in the hello
         self._env_alive_sub = None
 
     # -- lifecycle ------------------------------------------------------------------------------
@@ -106,11 +107,11 @@ class Runtime:
         if self.config.parent_pid:
             self._tasks.append(self.loop.create_task(self._watch_parent()))
         self._tasks.append(self.loop.create_task(self._report_rejections()))
-        hello = self.hello()
         own = self.keys.config(self.config.role, self.config.ident)
         # Replies name the role's own key (the query's may be a wildcard): the hello's tags
-        # are made for that key, and the receiver checks them against it.
-        q = self.session.declare_queryable(own, lambda query: query.reply(own, hello))
+        # are made for that key, and the receiver checks them against it.  Made per query:
+        # it says which plan the role has taken (the environment waits for that).
+        q = self.session.declare_queryable(own, lambda query: query.reply(own, self.hello()))
         self._declared.append(q)
         # The supervisor ends the run itself; the environment is the one that says stop.
         if self.config.role not in ("up", "env"):
@@ -125,6 +126,7 @@ class Runtime:
         from agentcomm.protocol.hostile import node_of_role
         c = self.config
         body = {"role": c.role, "id": c.ident, "pid": os.getpid(), "token": self.token,
+                "plan": self.plan_nonce,
                 **c.claims}
         header_msg = encode_control_fast(node_of_role(c.role, c.ident), body)
         return self.seal(self.keys.config(c.role, c.ident), header_msg)
@@ -292,6 +294,7 @@ class Runtime:
         are in the signed plan).  When it goes away (confirmed by its silence), a role the
         environment did not keep (``--keep-roles``) exits saying why; a kept one waits for
         the next run."""
+        self.plan_nonce = plan.get("nonce")
         self.env_watch = {"pid": plan.get("pid"), "token": plan.get("token"),
                           "keep": bool(plan.get("keep_roles"))}
         if self._env_alive_sub is None and self.session is not None:
