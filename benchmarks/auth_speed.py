@@ -46,22 +46,34 @@ def net(task: str, episodes: int, concurrency: int, rounds: int) -> None:
     from agentcomm.transport.keys import new_run_id
     settings = BenchSettings(tasks=(task,), methods=("full",),
                              channel=ChannelSettings(loss=0.5), episodes=episodes)
+    import resource
+
+    def cpu() -> float:
+        r = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return r.ru_utime + r.ru_stime
+
     rates: dict[bool, list[float]] = {True: [], False: []}
+    cpus: dict[bool, list[float]] = {True: [], False: []}
     results = {}
     for _ in range(rounds):
         for insecure in (False, True):
+            c0 = cpu()
             out = run_up(UpOptions(settings=settings, run=new_run_id(), insecure=insecure,
                                    concurrency=concurrency))
             if out.code != 0:
                 raise SystemExit(f"up failed: {out.message}")
             steps = len(out.results.episodes) * make_task(task).n_steps
             rates[insecure].append(steps / out.results.seconds)
+            cpus[insecure].append(1000 * (cpu() - c0) / steps)  # every role, start-up incl.
             results[insecure] = [r.performance for r in out.results.episodes]
     auth, plain = (sum(rates[k]) / len(rates[k]) for k in (False, True))
     print(f"networked {task}, {2 * episodes} episodes, concurrency {concurrency}, "
           f"{rounds} rounds each (steps/s of the environment's loop)")
     print(f"  with the run key: {auth:8.0f} steps/s  {[round(x) for x in rates[False]]}")
     print(f"  --insecure:       {plain:8.0f} steps/s  {[round(x) for x in rates[True]]}")
+    ca, cp = (sorted(cpus[k])[len(cpus[k]) // 2] for k in (False, True))
+    print(f"  CPU of all roles per episode-step (median): {ca:.2f} ms with the key, "
+          f"{cp:.2f} ms --insecure (ratio {ca / cp:.3f})")
     print(f"  ratio authenticated / insecure: {auth / plain:.3f}; results identical: "
           f"{results[False] == results[True]}")
 
