@@ -231,7 +231,7 @@ class Environment:
                 if stop in done:
                     if self.rt.error is not None:
                         raise self.rt.error
-                    raise RoleFailure(f"stopped ({getattr(self.rt, 'interrupted', 'stop')}) "
+                    raise RoleFailure(f"stopped ({self.rt.interrupted or 'stop'}) "
                                       f"{self.where()}")
         finally:
             for w in workers:

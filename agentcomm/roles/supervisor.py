@@ -6,7 +6,9 @@ after a session is open), follows the run through ``ctl/progress`` and ``ctl/res
 stops every child when the run ends, fails, or is interrupted:
 
 * a child that exits early, or a liveliness token that disappears, fails the run with a
-  message naming the role, its pid, and the episode and step in flight;
+  message naming the role, its pid, and the episode and step in flight, once the
+  environment's account of the run is in (agentcomm.protocol.watch: the exits of a finished
+  run often arrive before its ``ctl/finished``);
 * children run in their own process group, get SIGTERM, then SIGKILL after a grace period,
   and watch their parent's pid so that nothing outlives the supervisor.
 """
@@ -29,7 +31,9 @@ from typing import Any
 
 from agentcomm.bench.conditions import BenchSettings
 from agentcomm.bench.sweep import BenchResults, EpisodeRecord, summarize_records
+from agentcomm.protocol.clock import WallClock
 from agentcomm.protocol.plan import needs_coordinator, plan_episodes
+from agentcomm.protocol.watch import ChildExit, RunWatch
 from agentcomm.transport.keys import ROLES
 from agentcomm.transport.runtime import RoleConfig, RoleFailure, Runtime
 from agentcomm.transport.session import SHM_ENV, Endpoints, endpoints, free_port
@@ -86,31 +90,15 @@ class UpOutcome:
     logdir: Path | None = None  # the roles' logs, kept only when the run failed
 
 
-def _signal_name(code: int) -> str:
-    if code < 0:
-        try:
-            return f"was killed by {signal.Signals(-code).name}"
-        except ValueError:
-            return f"was killed by signal {-code}"
-    return f"exited with status {code}"
-
-
 class Supervisor:
     def __init__(self, opts: UpOptions, progress=None) -> None:
         self.opts = opts
         self.progress = progress
         self.children: list[Child] = []
         self.records: dict[int, EpisodeRecord] = {}
-        self.inflight: list[list[int]] = []
-        self.last_inflight: list[list[int]] = []  # the last non-empty report
-        self.failed: list[list[int]] = []         # (episode, step) of failed attempts
-        self.total = len(plan_episodes(opts.settings))
-        self.finished: dict | None = None
-        self.env_error: str | None = None
+        self.watch = RunWatch(WallClock(), len(plan_episodes(opts.settings)), opts.timeout)
         self.plan: dict | None = None
-        self.lost: list[str] = []
         self.alive: dict[tuple[str, str], int] = {}
-        self.last_heartbeat = time.monotonic()
         self.logdir = Path(tempfile.mkdtemp(prefix=f"agentcomm-{opts.run}-"))
 
     # -- hub and children -------------------------------------------------------------------------
@@ -182,24 +170,23 @@ class Supervisor:
             header, body = decode_control(payload)
         except WireError:
             return
-        self.last_heartbeat = time.monotonic()
+        w = self.watch
+        w.heard()
         if what == "result":
             rec = EpisodeRecord(**{k: (float("nan") if v is None and k == "severity" else v)
                                    for k, v in body["record"].items()})
             self.records[header.episode] = rec
+            w.on_result(len(self.records))
             if self.progress:
-                self.progress(len(self.records), self.total)
+                self.progress(len(self.records), w.total)
         elif what == "progress":
-            self.inflight = body.get("inflight", [])
-            if self.inflight:
-                self.last_inflight = self.inflight
-            self.total = body.get("total", self.total) or self.total
+            w.on_progress(body.get("inflight", []), body.get("total"))
         elif what == "failed":  # an attempt the environment gave up (agentcomm.roles.faults)
-            self.failed.append([header.episode, body.get("step", 0)])
+            w.on_failed(header.episode, body.get("step", 0))
         elif what == "error":
-            self.env_error = body.get("message", "unknown error")
+            w.on_error(body.get("message", "unknown error"))
         elif what == "finished":
-            self.finished = body
+            w.on_finished(body)
         elif what == "plan":
             self.plan = body.get("settings")
 
@@ -212,78 +199,42 @@ class Supervisor:
             return
         if deleted:
             self.alive.pop((role, ident), None)
-            if self.finished is None:
-                label = role if ident == role else f"{role} {ident}"
-                self.lost.append(f"{label} (pid {pid}) lost its liveliness token")
+            self.watch.on_lost(role if ident == role else f"{role} {ident}", pid)
         else:
             self.alive[(role, ident)] = int(pid)
 
-    def where(self) -> str:
-        inflight = self.failed or self.inflight or self.last_inflight
-        if inflight:
-            ep, step = inflight[0]
-            more = len(inflight) - 1
-            return (f"during episode {ep} at step {step}"
-                    + (f" ({more} more in flight)" if more else ""))
-        return f"after {len(self.records)} of {self.total} episodes"
+    @property
+    def finished(self) -> dict | None:
+        return self.watch.finished
 
     # -- the run ----------------------------------------------------------------------------------
     async def supervise(self, rt: Runtime) -> UpOutcome:
-        env_local = any(c.role == "env" for c in self.children)
+        """Poll the children and judge the run (agentcomm.protocol.watch) until it ends."""
+        env = next((c for c in self.children if c.role == "env"), None)
         while True:
             await asyncio.sleep(0.05)
             if rt.stop.is_set():
-                why = getattr(rt, "interrupted", None) or str(rt.error or "stopped")
+                why = rt.interrupted or str(rt.error or "stopped")
                 code = 128 + signal.Signals[why] if why in ("SIGINT", "SIGTERM") else 1
-                return UpOutcome(code, f"interrupted ({why}) {self.where()}")
-            if self.finished is not None:
-                env = next((c for c in self.children if c.role == "env"), None)
-                if env is None or env.proc.poll() is not None or \
-                        len(self.records) >= self.finished.get("episodes", 0):
-                    return self._success()
-            for c in self.children:
-                code = c.proc.poll()
-                if code is None or (c.role == "env" and code == 0 and self.finished):
-                    continue
-                if c.role != "env" and self.finished is not None:
-                    continue
-                if c.role == "env" and self.finished is None and await self._a_child_failed():
-                    # the env ended because another role failed: that role's error says why
-                    c = next(k for k in self.children
-                             if k.role != "env" and k.proc.poll() not in (None, 0))
-                    code = c.proc.poll()
-                # Give the environment a moment to report where the run stood.
-                env = next((k for k in self.children if k.role == "env"), None)
-                deadline = time.monotonic() + 2.0
-                while self.env_error is None and not self.failed and \
-                        time.monotonic() < deadline and \
-                        c is not env and env is not None and env.proc.poll() is None:
-                    await asyncio.sleep(0.05)
-                # The environment's account (episode and step in flight) is the exact one.
-                detail = f": {self.env_error}" if self.env_error else f" {self.where()}"
-                tail = c.tail()
-                return UpOutcome(1, f"{c.label} (pid {c.proc.pid}) {_signal_name(code)}"
-                                    f"{detail}"
-                                    + (f"\n  last lines of its log ({c.log_path}):\n{tail}"
-                                       if tail else ""))
-            if self.env_error is not None:
-                await asyncio.sleep(0.2)
-                if self.finished is None and await self._a_child_failed():
-                    continue
-                return UpOutcome(1, self.env_error)
-            if self.lost:
-                await asyncio.sleep(0.3)
-                if self.finished is None and await self._a_child_failed():
-                    continue
-                return UpOutcome(1, f"{self.lost[0]} {self.where()}"
-                                 + (f"; the environment reports: {self.env_error}"
-                                    if self.env_error else ""))
-            silent = time.monotonic() - self.last_heartbeat
-            limit = self.opts.timeout + 10.0
-            if silent > limit:
-                who = "the environment" + ("" if env_local else " (not started here)")
-                return UpOutcome(1, f"no word from {who} for {silent:.0f} s {self.where()}: "
-                                    "is it running on this --run and endpoint?")
+                return UpOutcome(code, f"interrupted ({why}) {self.watch.where()}")
+            exits = [ChildExit(c.role, c.label, c.proc.pid, code) for c in self.children
+                     if (code := c.proc.poll()) is not None]
+            verdict = self.watch.judge(exits, env is not None,
+                                       env.proc.poll() if env is not None else None)
+            if verdict is None:
+                continue
+            if verdict.ok:
+                return self._success()
+            if (verdict.child is None or verdict.child.role == "env") and \
+                    self.finished is None and await self._a_child_failed():
+                continue  # the role that failed is named next time round, with its error
+            message = verdict.message
+            child = next((c for c in self.children if verdict.child is not None
+                          and c.proc.pid == verdict.child.pid), None)
+            tail = child.tail() if child is not None else ""
+            if tail:
+                message += f"\n  last lines of its log ({child.log_path}):\n{tail}"
+            return UpOutcome(1, message)
 
     async def _a_child_failed(self, wait: float = 2.0) -> bool:
         """Whether a role other than the env exits with an error within ``wait`` s: a role

@@ -66,6 +66,7 @@ class Runtime:
         self.session: zenoh.Session | None = None
         self.stop = asyncio.Event()
         self.error: BaseException | None = None
+        self.interrupted: str | None = None  # the signal's name, once one stopped the role
         self._declared: list[Any] = []
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._tasks: list[asyncio.Task] = []
@@ -263,7 +264,7 @@ class Runtime:
         if self.error is not None:
             raise self.error
         if self.stop.is_set():
-            raise RoleFailure(f"stopped ({getattr(self, 'interrupted', 'stop requested')}) "
+            raise RoleFailure(f"stopped ({self.interrupted or 'stop requested'}) "
                               f"while waiting for {what}")
         raise RoleFailure(f"timed out after {timeout:g} s waiting for {what}")
 

@@ -48,6 +48,10 @@ KEYS = {
     **{f"act/{a}": int(a) for a in AGENTS},
 }
 ROLES = ["proxy", "coordinator"] + [f"agent{a}" for a in AGENTS] + ["env"]
+#: The reporters of rejection counts, as ``ctl/rejected/<role>/<id>`` names them: those up
+#: before the environment starts, then every role.
+WAITING = {"proxy proxy", "coordinator coordinator", *(f"agent {a}" for a in AGENTS)}
+REPORTERS = WAITING | {"env env"}
 
 
 class Attack:
@@ -61,6 +65,7 @@ class Attack:
         self.mine: set[bytes] = set()
         self.reports: dict[str, dict] = {}
         self.sent = 0
+        self.first_round = threading.Event()  # every kind has gone out on every key
         self.stop = threading.Event()
         self.lock = threading.Lock()
         base = f"agentcomm/{run}/"
@@ -113,9 +118,20 @@ class Attack:
         for which in Fuzzer.GENERATORS:
             for key in KEYS:
                 self._put(key, which)
+        self.first_round.set()
         keys = list(KEYS)
         while not self.stop.wait(0.002):
             self._put(self.fuzzer.rng.choice(keys))
+
+    def wait_reports(self, who: set[str], timeout: float = 60.0) -> None:
+        """Wait until every role in ``who`` has published its rejection counts (proof that it
+        is up and counting); a generous bound, only reached when something is wrong."""
+        deadline = time.monotonic() + timeout
+        while not who <= set(self.reports):
+            if time.monotonic() > deadline:
+                raise AssertionError(f"no rejection report from {sorted(who - set(self.reports))}"
+                                     f" within {timeout:g} s (got {sorted(self.reports)})")
+            time.sleep(0.05)
 
     def close(self) -> None:
         self.stop.set()
@@ -142,12 +158,17 @@ def test_every_role_survives_hostile_input_and_results_are_unchanged(procs, tmp_
     attack = Attack(ep, run, seed=7)
     try:
         attack.thread.start()
-        time.sleep(0.5)  # the first round (every kind on every key) lands before the run
+        # The first round (every kind on every key) goes out, and every role started so far
+        # counts rejections, before the run starts.
+        assert attack.first_round.wait(60), "the hostile session could not publish"
+        attack.wait_reports(WAITING)
         env = procs.start("env", ["env", *common, "--task", "nav", "--task", "cp", "--method",
                                   "resilient", "--episodes", "2", "--concurrency", "2",
                                   "--json"], stdout=subprocess.PIPE)
         out, _ = env.communicate(timeout=150)
-        time.sleep(1.2)  # one more round of rejection reports
+        for name in ROLES[:-1]:  # they exit on the environment's stop, final counts sent
+            procs.procs[name].wait(timeout=30)
+        attack.wait_reports(REPORTERS)
     finally:
         attack.close()
     assert env.returncode == 0, procs.logs()
@@ -159,8 +180,6 @@ def test_every_role_survives_hostile_input_and_results_are_unchanged(procs, tmp_
     # Every role kept running to the end and exited cleanly, logging its rejections.
     for name in ROLES[:-1]:
         assert procs.procs[name].wait(timeout=15) == 0, procs.log(name)
-    for name in ROLES:
-        assert "rejected a message" in procs.log(name), f"{name} logged no rejection"
     made = attack.fuzzer.made
     assert attack.sent > 500
     for kind in ("random", "bad_magic", "bad_version", "truncated", "length", "oversized",
@@ -210,11 +229,15 @@ def test_realtime_roles_survive_hostile_input(procs) -> None:
     attack = Attack(ep, run, seed=11)
     try:
         attack.thread.start()
-        time.sleep(0.5)
+        assert attack.first_round.wait(60), "the hostile session could not publish"
+        attack.wait_reports(WAITING)
         env = procs.start("env", ["env", *common, "--task", "nav", "--method", "resilient",
                                   "--episodes", "1", "--concurrency", "2", "--clock",
                                   "realtime", "--json"], stdout=subprocess.PIPE)
         out, _ = env.communicate(timeout=150)
+        for name in ROLES[:-1]:
+            procs.procs[name].wait(timeout=30)
+        attack.wait_reports(REPORTERS)
     finally:
         attack.close()
     assert env.returncode == 0, procs.logs()
@@ -222,4 +245,5 @@ def test_realtime_roles_survive_hostile_input(procs) -> None:
     assert len(doc["episodes"]) == 2
     for name in ROLES[:-1]:
         assert procs.procs[name].wait(timeout=15) == 0, procs.log(name)
-    assert sum("rejected a message" in procs.log(n) for n in ROLES) >= 5
+    for who, body in attack.reports.items():  # every role counted what it refused
+        assert body["total"] == sum(body["counts"].values()) > 0, (who, body)

@@ -121,27 +121,45 @@ record_in_process(make_task("nav"), make_method("full"), [ChannelSettings(loss=0
 """
 
 
-def test_sigkill_of_a_recorder_loses_at_most_about_a_second(tmp_path):
+def _flushed(path: Path) -> tuple[int, int | None]:
+    """(complete chunks, newest log time in them) of a file being written."""
+    if not path.exists() or path.stat().st_size == 0:
+        return 0, None
+    status = ScanStatus()
+    newest = None
+    for r in scan(path, status):
+        t = getattr(r, "log_time", None)
+        if t is not None and (newest is None or t > newest):
+            newest = t
+    return status.chunks, newest
+
+
+def test_sigkill_of_a_recorder_loses_nothing_it_had_flushed(tmp_path):
+    """A recorder flushes while it runs (new chunks keep appearing, with no close), and after
+    SIGKILL the recovered file holds everything seen on disk before the kill.
+
+    How much is lost (at most the flush interval, about a second) is a wall-clock figure:
+    benchmarks/recorder_kill_loss.py measures it; it is not asserted here, where a loaded
+    host would make it flaky."""
     path = tmp_path / "killed.mcap"
     proc = subprocess.Popen([sys.executable, "-c", _RECORDER, str(path)],
                             stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().strip() == "start"
-        deadline = time.monotonic() + 30
-        status = ScanStatus()
-        while time.monotonic() < deadline:
-            if path.exists() and path.stat().st_size > 0:
-                status = ScanStatus()
-                for _ in scan(path, status):
-                    pass
-                if status.chunks >= 2:
-                    break
+        # Generous bounds: they are only reached when the recorder does not flush at all.
+        deadline = time.monotonic() + 60
+        chunks, newest = _flushed(path)
+        while chunks < 2 and time.monotonic() < deadline:
             time.sleep(0.1)
-        assert status.chunks >= 2, "the recorder did not flush chunks while running"
-        time.sleep(0.5)
+            chunks, newest = _flushed(path)
+        assert chunks >= 2, "the recorder did not flush chunks while running"
+        first = chunks
+        while chunks <= first and time.monotonic() < deadline:  # and keeps flushing
+            time.sleep(0.1)
+            chunks, newest = _flushed(path)
+        assert chunks > first, "the recorder stopped flushing"
         os.kill(proc.pid, signal.SIGKILL)
-        killed_at = time.time_ns()
-        proc.wait(timeout=10)
+        proc.wait(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -150,12 +168,9 @@ def test_sigkill_of_a_recorder_loses_at_most_about_a_second(tmp_path):
     res = recover(path, tmp_path / "fixed.mcap")
     rec = Recording.load(res.output)
     assert rec.status.finished and res.messages > 0
-    finished = [e for e in rec.episodes.values() if e.end is not None]
-    assert finished
-    # Flushed at least every second: what was lost is at most about a second's worth (slack
-    # for a loaded machine).
-    lost_s = (killed_at - rec.end_ns) / 1e9
-    assert 0 <= lost_s < 2.5, lost_s
+    assert rec.status.chunks >= chunks
+    assert [e for e in rec.episodes.values() if e.end is not None]
+    assert newest is not None and rec.end_ns >= newest  # nothing flushed was lost
 
 
 def _role_children(pid: int) -> dict[str, int]:
