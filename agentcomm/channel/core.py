@@ -1,11 +1,15 @@
 """The channel as a pure state machine over a batch of episodes: copies in, deliveries out.
 
-One step is ``transmit(t, outgoing)`` then ``deliver(t)``.  Everything that does not depend on
-what is sent (loss draws, Gilbert-Elliott states, delays, stale phases) is drawn for the whole
-episode up front; what does (truncation by size, budgets, which copy a receiver is handed) is
-decided per step.  The in-process benchmark runs one ``Channel`` over thousands of episodes; the
-networked proxy runs one per episode in flight, with the same code and therefore the same
-decisions (SPEC.md §8).
+One step is ``transmit(t, outgoing)`` then ``deliver(t)``.  The realtime proxy, which holds
+each copy on a timer instead of stepping, uses the per-copy form of ``deliver``: ``release``
+(a copy reaches its receiver) and ``stale_repeats`` (D5's repeats of a step), with the same
+rules and draws; a channel is used in one form or the other, never both.
+
+Everything that does not depend on what is sent (loss draws, Gilbert-Elliott states, delays,
+stale phases) is drawn for the whole episode up front; what does (truncation by size, budgets,
+which copy a receiver is handed) is decided per step.  The in-process benchmark runs one
+``Channel`` over thousands of episodes; the networked proxy runs one per episode in flight,
+with the same code and therefore the same decisions (SPEC.md §8).
 """
 
 from __future__ import annotations
@@ -80,6 +84,18 @@ class Delivery:
     arrived: np.ndarray     # copies whose delivery step is now (before stale discards)
     discarded: np.ndarray   # arrivals thrown away by stale memory or superseded by a newer one
     content: np.ndarray
+
+
+@dataclass(frozen=True)
+class Handed:
+    """One copy a link hands its receiver: the per-copy form of a :class:`Delivery` row."""
+
+    link: int
+    send_step: int
+    copy: int
+    kept: int
+    content: np.ndarray  # (kept,) after D6
+    stale: bool          # a stale repeat (D5)
 
 
 @dataclass
@@ -190,6 +206,11 @@ class Channel:
         self.mem_kept = np.zeros((e, L), dtype=np.int64)
         self.mem_step = np.full((e, L), -1, dtype=np.int64)
         self.mem_copy = np.zeros((e, L), dtype=np.int64)
+        # Per-copy form: the best copy handed on each link at the step ``handed_at`` (a later
+        # arrival of an older or higher-index copy in that step is superseded, as in deliver).
+        self.handed_at = np.full((e, L), -1, dtype=np.int64)
+        self.handed_step = np.full((e, L), -1, dtype=np.int64)
+        self.handed_copy = np.zeros((e, L), dtype=np.int64)
         self.load = Load(np.zeros(e, np.int64), np.zeros(e, np.int64), np.zeros(e, np.int64))
 
     # ------------------------------------------------------------------------------------------
@@ -349,6 +370,83 @@ class Channel:
         content = content.copy()
         content[ei, li] = biterror.corrupt_rows(content[ei, li], k, b, pos)
         return content
+
+    # -- per copy (the realtime proxy) ---------------------------------------------------------
+    def release(self, e: int, link: int, t: int, send_step: int, copy: int,
+                values: np.ndarray) -> Handed | None:
+        """A copy that :meth:`transmit` put in flight reaches its receiver during the
+        receiver's step ``t``: what ``deliver(t)`` does to it, for this one copy.
+
+        ``values`` are the elements the sender put in it.  Of the copies reaching a link in
+        one step the newest (latest send step, then lowest copy index) wins: a copy that loses
+        to one already handed is superseded (None).  Under stale memory (D5) only a refresh
+        step lets it through, and remembers it; D6 corrupts it by its identity.
+        """
+        kept = int(self.kept[e, link, send_step, copy])
+        if self.handed_at[e, link] == t and (send_step, -copy) <= (
+                int(self.handed_step[e, link]), -int(self.handed_copy[e, link])):
+            return None
+        period = int(self.params.stale_period[e])
+        if period > 1 and not rules.is_refresh(t, self.phase[e, link], period):
+            return None
+        content = np.zeros(self.dim, dtype=np.float32)
+        content[:kept] = np.asarray(values, dtype=np.float32)[:kept]
+        if self._ber_on:  # the values its receiver decodes after payload bit flips
+            content = self._one_copy(
+                lambda c, p, k, s, cp: self._bit_errors_at_delivery(c, p, s, cp, k),
+                e, link, send_step, copy, kept, content)
+        self.handed_at[e, link], self.handed_step[e, link] = t, send_step
+        self.handed_copy[e, link] = copy
+        if self.stale_on:
+            self.mem_content[e, link] = content
+            self.mem_step[e, link], self.mem_copy[e, link] = send_step, copy
+            self.mem_kept[e, link] = kept
+        return Handed(link, send_step, copy, kept,
+                      self._conflict_copy(e, link, send_step, copy, kept, content)[:kept],
+                      stale=False)
+
+    def stale_repeats(self, e: int, t: int) -> list[Handed]:
+        """D5 at step ``t``: the remembered copy of every link of episode ``e`` that will not
+        be refreshed at ``t``, handed again, as :meth:`deliver` hands it.  A link is refreshed
+        when ``t`` is one of its refresh steps and a copy is due then (decided up front by
+        :meth:`transmit`, so call this after ``transmit(t)`` and before the step's releases)."""
+        period = int(self.params.stale_period[e])
+        if not self.stale_on or period <= 1:
+            return []
+        lo = max(0, t - self.max_delay)
+        due = (self.arrival[e, :, lo : t + 1] == t).any(axis=(-1, -2))
+        fresh = rules.is_refresh(t, self.phase[e], period) & due
+        out = []
+        for li in np.flatnonzero((self.mem_step[e] >= 0) & ~fresh):
+            step, c, kept = (int(self.mem_step[e, li]), int(self.mem_copy[e, li]),
+                             int(self.mem_kept[e, li]))
+            content = self._conflict_copy(e, int(li), step, c, kept, self.mem_content[e, li])
+            out.append(Handed(int(li), step, c, kept, content[:kept], stale=True))
+        return out
+
+    def _conflict_copy(self, e: int, link: int, send_step: int, copy: int, kept: int,
+                       content: np.ndarray) -> np.ndarray:
+        """D6 on one copy (its draws depend on its identity only, as in :meth:`_conflict`)."""
+        if not self.conflict_on or self.params.conflict[e] <= 0:
+            return content.copy()
+        return self._one_copy(self._conflict, e, link, send_step, copy, kept, content)
+
+    def _one_copy(self, rows_fn, e: int, link: int, send_step: int, copy: int, kept: int,
+                  content: np.ndarray) -> np.ndarray:
+        """``rows_fn(content, present, kept, send_step, copy)`` (a per-row step of
+        :meth:`deliver`) applied to one copy, as the only row present."""
+        n, L = len(self.seeds), len(self.links)
+        rows = np.zeros((n, L, self.dim), dtype=np.float32)
+        rows[e, link] = content
+        present = np.zeros((n, L), dtype=bool)
+        present[e, link] = True
+        keptv = np.zeros((n, L), dtype=np.int64)
+        keptv[e, link] = kept
+        step = np.zeros((n, L), dtype=np.int64)
+        step[e, link] = send_step
+        copies = np.zeros((n, L), dtype=np.int64)
+        copies[e, link] = copy
+        return rows_fn(rows, present, keptv, step, copies)[e, link]
 
     def _copy_index(self, send_step: np.ndarray, copy: np.ndarray) -> np.ndarray:
         """Flat index of (e, l, s, c) into the (E, L, T, C) decision arrays."""

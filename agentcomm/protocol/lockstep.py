@@ -365,15 +365,45 @@ class ProxyEpisode:
 
     def on_end(self, sender: int, t: int) -> StepResult | None:
         """A sender ended step ``t``; once all have, run the channel for the step."""
+        return self._step() if self.end_of_step(sender, t) else None
+
+    def end_of_step(self, sender: int, t: int) -> bool:
+        """Count ``sender``'s END_OF_STEP of step ``t``: True once every sender has ended it
+        (then :meth:`transmit_step` takes the step)."""
         if t != self.t:
             raise ProtocolError(f"END_OF_STEP of node {sender} for step {t} while the proxy "
                                 f"is at step {self.t} (episode {self.spec.episode})")
         if sender not in self.pending:
             raise ProtocolError(f"END_OF_STEP from node {sender}, not a sender here")
         self.ended.add(sender)
-        if len(self.ended) < len(self.senders):
-            return None
-        return self._step()
+        return len(self.ended) >= len(self.senders)
+
+    def transmit_step(self) -> tuple[int, Transmission, dict[tuple[int, int], np.ndarray]]:
+        """The channel's decisions for the step every sender has ended (``transmit``), and
+        the vector of every copy sent, by (link, copy); collection moves to the next step."""
+        t = self.t
+        out = self.outgoing()
+        tx = self.channel.transmit(t, out)
+        self.bits[:, t, :] = tx.bits[0]
+        self.sent_slots += int(out.sent.any(axis=-1).sum()) if out.sent.size else 0
+        values = {(self.link_of[(h.sender, h.receiver)], h.copy): v
+                  for datas in self.pending.values() for h, v in datas}
+        for s in self.senders:
+            self.pending[s] = []
+        self.ended = set()
+        self.t += 1
+        return t, tx, values
+
+    def data_message(self, li: int, send_step: int, copy: int, content: np.ndarray) -> bytes:
+        """The DATA message handing ``content`` of a copy on link ``li`` to its receiver (the
+        link's next sequence number)."""
+        s, r, _ = self.topo.links[li]
+        msg = encode_data(sender=s, receiver=r, stamp=send_step % _U16,
+                          seq=int(self.rx_seq[li]) % _U16, copy=copy, episode=self.spec.episode,
+                          values=content, encoding=encoding_of(int(self.bits[li, send_step,
+                                                                             copy])))
+        self.rx_seq[li] += 1
+        return msg
 
     def outgoing(self) -> Outgoing:
         m, c, d = self.topo.n_messages, self.copies, self.dim
@@ -394,12 +424,8 @@ class ProxyEpisode:
         return Outgoing(content, sent, n, bits)
 
     def _step(self) -> StepResult:
-        t = self.t
-        out = self.outgoing()
-        tx = self.channel.transmit(t, out)
+        t, tx, _ = self.transmit_step()
         d = self.channel.deliver(t)
-        self.bits[:, t, :] = tx.bits[0]
-        self.sent_slots += int(out.sent.any(axis=-1).sum()) if out.sent.size else 0
         messages: list[tuple[int, bytes]] = []
         ep = self.spec.episode
         stale: dict[int, list[int]] = {r: [] for r in self.receivers}
@@ -407,21 +433,13 @@ class ProxyEpisode:
         for li in np.flatnonzero(d.present[0]):
             s, r, _ = self.topo.links[li]
             sc, c, kept = int(d.send_step[0, li]), int(d.copy[0, li]), int(d.kept[0, li])
-            encoding = encoding_of(int(self.bits[li, sc, c]))
-            messages.append((r, encode_data(sender=s, receiver=r, stamp=sc % _U16,
-                                            seq=int(self.rx_seq[li]) % _U16, copy=c, episode=ep,
-                                            values=d.content[0, li, :kept], encoding=encoding)))
-            self.rx_seq[li] += 1
+            messages.append((r, self.data_message(int(li), sc, c, d.content[0, li, :kept])))
             count[r] += 1
             if d.stale[0, li]:
                 stale[r].append(s)
         for r in self.receivers:
             messages.append((r, _control(Kind.END_OF_STEP, PROXY, r, t, ep,
                                          {"t": t, "n": count[r], "stale": stale[r]})))
-        for s in self.senders:
-            self.pending[s] = []
-        self.ended = set()
-        self.t += 1
         return StepResult(t, tx, d, messages)
 
     def load(self) -> dict[str, Any]:

@@ -30,7 +30,7 @@ from agentcomm.protocol.lockstep import (
     obs_body,
     sources_for,
 )
-from agentcomm.roles.realtime import RealtimeReceiver
+from agentcomm.roles import realtime
 from agentcomm.transport.runtime import RoleConfig, Runtime, log
 from agentcomm.wire import (
     COORDINATOR,
@@ -98,8 +98,8 @@ class Node:
                                            f"{topo.n_agents} agents (ids 0..{topo.n_agents-1})"))
                 return
             if spec.clock == "realtime":
-                self.receivers[ep] = RealtimeReceiver(spec, self.node, self.rt,
-                                                      self._publish_action)
+                self.receivers[ep] = realtime.receiver(spec, self.node, self.rt.loop,
+                                                       self._publish_action)
             else:
                 self.receivers[ep] = ReceiverEpisode(spec, self.node, batch=self.batch)
         for k, p in self.early.pop(ep, []):
@@ -238,7 +238,7 @@ async def run(config: RoleConfig, node: int) -> int:
             if os.environ.get("AGENTCOMM_DEBUG"):  # `up --debug`: the traceback, after the line
                 log(config.label, "".join(traceback.format_exception(rt.error)).rstrip())
             return 1
-        if getattr(rt, "interrupted", None):  # a signal, not the run's end: say so
+        if rt.interrupted:  # a signal, not the run's end: say so
             log(config.label, f"stopped by {rt.interrupted}")
             return 128 + signal.Signals[rt.interrupted].value
         await asyncio.sleep(0)

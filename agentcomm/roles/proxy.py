@@ -53,8 +53,8 @@ class Proxy:
         if spec.clock != "realtime":
             self.guards[spec.episode] = SequenceGuard()
         if spec.clock == "realtime":
-            from agentcomm.roles.realtime import RealtimeProxyEpisode
-            self.episodes[spec.episode] = RealtimeProxyEpisode(spec, self)
+            from agentcomm.roles.realtime import proxy_episode
+            self.episodes[spec.episode] = proxy_episode(spec, self)
         else:
             self.episodes[spec.episode] = ProxyEpisode(spec)
         spec_hook = getattr(self.observer, "on_episode_spec", None)  # optional (the recorder)
@@ -205,7 +205,7 @@ async def run(config: RoleConfig, observer: ProxyObserver | None = None) -> int:
             if rt.error is not None:
                 log(config.label, f"error: {rt.error}")
                 return 1
-            if getattr(rt, "interrupted", None):  # a signal, not the run's end: say so
+            if rt.interrupted:  # a signal, not the run's end: say so
                 log(config.label, f"stopped by {rt.interrupted}")
             log(config.label, f"{p.copies_in} copies in, {p.copies_out} delivered, "
                               f"{rt.bad_messages} rejected")

@@ -1,0 +1,208 @@
+"""The realtime clock (``--clock realtime --step-ms 40``) as pure schedules over injected timers.
+
+The channel rules are not here: :class:`RealtimeChannel` asks the episode's
+:class:`~agentcomm.channel.Channel` for every decision (``transmit``: loss, Gilbert-Elliott,
+bandwidth, budget, delays; ``release``: D5 and D6 when a copy reaches its receiver;
+``stale_repeats``), exactly as lockstep does, and only decides *when* things happen:
+
+* each surviving copy is held on a timer for ``latency_ms`` (D1, in milliseconds, not rounded
+  to steps) plus its D4 extra delay in steps times ``step_ms``;
+* a released copy counts at its decided arrival step, or at the proxy's current step if it is
+  late (on a loaded host a timer can fire after the proxy has moved on);
+* at every step the proxy hands each receiver its remembered copies again (D5), except on
+  links that a copy due in this step refreshes (known up front from the decisions); a copy
+  that is late (its timer fires after the receiver's deadline) then leaves its receiver
+  without that sender's copy for the step;
+* :class:`RealtimeReceiver`: an agent acts at its deadline (``DEADLINE`` of the step period
+  after its observation) with what has arrived since its previous action: per sender, the
+  copy with the newest stamp.
+
+Timers come from a :class:`~agentcomm.protocol.clock.Timers`: asyncio's loop in the processes
+(agentcomm.roles.realtime), a :class:`~agentcomm.protocol.clock.VirtualClock` in the tests,
+where realtime and lockstep give identical deliveries (tests/test_protocol_realtime.py).
+Receivers are not told which copies are stale repeats in this mode (the stock methods do not
+use that flag).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from agentcomm.channel import Transmission, rules
+from agentcomm.core import Inbox, PolicyInput, Topology
+from agentcomm.protocol.clock import TimerHandle, Timers
+from agentcomm.protocol.lockstep import EpisodeSpec, ProtocolError, ProxyEpisode
+from agentcomm.tasks.policy import MessageAges
+from agentcomm.wire import Header, serial_newer
+
+#: Fraction of the step period after its observation at which an agent acts.
+DEADLINE = 0.75
+
+#: ``send(receiver, message)``: hand a wire message to a receiver (``rx/<receiver>``).
+Send = Callable[[int, bytes], None]
+
+
+class RealtimeChannel:
+    """The channel of one episode under the realtime clock, on ``timers``.
+
+    ``send`` hands a DATA message to a receiver; ``on_transmit(t, tx, topology)`` sees each
+    step's decisions (the recorder); ``on_finish()`` is called once the last held copy is out.
+    """
+
+    def __init__(self, spec: EpisodeSpec, timers: Timers, send: Send,
+                 on_transmit: Callable[[int, Transmission, Topology], None],
+                 on_finish: Callable[[], None]) -> None:
+        self.base = ProxyEpisode(spec)   # copy collection, the channel, the load
+        self.spec, self.timers, self.send = spec, timers, send
+        self.on_transmit, self.on_finish = on_transmit, on_finish
+        self.topo, self.n_steps, self.receivers = self.base.topo, self.base.n_steps, \
+            self.base.receivers
+        self.channel = self.base.channel
+        s = spec.channel_settings
+        self.step_s = spec.step_ms / 1000.0
+        self.latency_s = s.latency_ms / 1000.0
+        self.latency_steps = s.latency_steps
+        self.t_now = -1                     # the last step transmitted
+        self.timers_set: set[TimerHandle] = set()
+        self.finished = False
+        self.holds: list[float] = []        # every hold, in s (benchmarks read them)
+
+    @property
+    def done(self) -> bool:
+        return self.finished
+
+    @property
+    def t(self) -> int:
+        return self.base.t
+
+    def load(self) -> dict[str, Any]:
+        return self.base.load()
+
+    def hold(self, send_step: int, arrival: int) -> float:
+        """Seconds a copy sent at ``send_step`` and due at step ``arrival`` is held."""
+        return self.latency_s + (arrival - send_step - self.latency_steps) * self.step_s
+
+    def on_data(self, header: Header, values: np.ndarray) -> None:
+        self.base.on_data(header, values)
+
+    def on_end(self, sender: int, t: int) -> None:
+        if self.base.end_of_step(sender, t):
+            self._transmit()
+
+    def _transmit(self) -> None:
+        t, tx, values = self.base.transmit_step()
+        self.on_transmit(t, tx, self.topo)
+        self.t_now = t
+        for h in self.channel.stale_repeats(0, t):
+            self._send(h.link, h.send_step, h.copy, h.content)
+        for li, c in np.argwhere(tx.reason[0] == rules.IN_FLIGHT):
+            v = values.get((int(li), int(c)))
+            if v is None:
+                continue
+            arrival = int(tx.arrival[0, li, c])
+            hold = self.hold(t, arrival)
+            self.timers_set.add(self.timers.call_later(hold, self._release, int(li), t, int(c),
+                                                       arrival, v))
+            self.holds.append(hold)
+        if t + 1 >= self.n_steps:
+            arrivals = self.channel.arrival[0]  # (L, T, C): the longest hold ends the episode
+            longest = max((self.hold(s, int(a)) for s in range(self.n_steps)
+                           for a in arrivals[:, s].reshape(-1) if a >= 0), default=0.0)
+            self.timers_set.add(self.timers.call_later(longest + 0.01, self._finish))
+
+    def _release(self, li: int, send_step: int, c: int, arrival: int,
+                 values: np.ndarray) -> None:
+        if self.finished:
+            return
+        handed = self.channel.release(0, li, max(self.t_now, arrival), send_step, c, values)
+        if handed is not None:
+            self._send(li, send_step, c, handed.content)
+
+    def _send(self, li: int, send_step: int, c: int, content: np.ndarray) -> None:
+        self.send(int(self.topo.links[li][1]), self.base.data_message(li, send_step, c, content))
+
+    def _finish(self) -> None:
+        if not self.finished:
+            self.finished = True
+            self.on_finish()
+
+    def close(self) -> None:
+        self.finished = True
+        for h in self.timers_set:
+            h.cancel()
+
+
+class RealtimeReceiver:
+    """An agent under the realtime clock: acts at its deadline with what has arrived."""
+
+    def __init__(self, spec: EpisodeSpec, agent: int, timers: Timers,
+                 publish: Callable[[int, int, np.ndarray], None]) -> None:
+        self.spec, self.agent, self.timers, self.publish = spec, agent, timers, publish
+        self.task = task = spec.task_obj()
+        self.method = spec.method_obj()
+        self.policy = spec.policy_obj()
+        topo = task.topology
+        self.slots = topo.inbox_links[agent]
+        self.slot_of = {int(topo.links[li][0]): k for k, li in enumerate(self.slots) if li >= 0}
+        self.k = len(self.slots)
+        self.state = self.method.init_state(1, 1, self.k, task.dim)
+        self.ages = MessageAges(1, 1, self.k) if self.policy.uses_age else None
+        self.seeds = np.array([spec.seed], dtype=np.int64)
+        self.agents = np.array([agent], dtype=np.int64)
+        self.newest: dict[int, tuple[Header, np.ndarray]] = {}
+        self.t = 0
+        self.timers_set: list[TimerHandle] = []
+        self.step_s = spec.step_ms / 1000.0
+
+    @property
+    def done(self) -> bool:
+        return self.t >= self.task.n_steps
+
+    def on_obs(self, t: int, obs: np.ndarray) -> None:
+        self.timers_set.append(self.timers.call_later(self.step_s * DEADLINE, self._act, t, obs))
+        return None
+
+    def on_data(self, header: Header, values: np.ndarray) -> None:
+        j = self.slot_of.get(header.sender)
+        if j is None:
+            raise ProtocolError(f"agent {self.agent}: DATA from {header.sender}")
+        old = self.newest.get(j)
+        if old is None or serial_newer(header.stamp, old[0].stamp):
+            self.newest[j] = (header, values)
+
+    def on_end(self, t: int, body: dict) -> None:
+        return None  # no step barrier in realtime
+
+    def inbox(self) -> Inbox:
+        """What has arrived since the previous action, per inbox slot (and forget it)."""
+        k, d = self.k, self.task.dim
+        present = np.zeros((1, 1, k), bool)
+        stamp = np.zeros((1, 1, k), np.int64)
+        n = np.zeros((1, 1, k), np.int64)
+        content = np.zeros((1, 1, k, d), np.float32)
+        for j, (h, v) in self.newest.items():
+            present[0, 0, j] = True
+            stamp[0, 0, j] = h.stamp
+            n[0, 0, j] = len(v)
+            content[0, 0, j, : len(v)] = v
+        self.newest = {}
+        return Inbox(present, stamp, np.zeros_like(present), n, content)
+
+    def _act(self, t: int, obs: np.ndarray) -> None:
+        inbox = self.inbox()
+        received = self.method.decode(self.state, inbox, t)
+        age = self.ages.update(inbox, t) if self.ages is not None else None
+        x = PolicyInput(obs[None, None], received, self.seeds, self.agents, t, age)
+        action = self.policy.act(self.task, x)
+        self.t = t + 1
+        self.publish(self.spec.episode, t, action[0, 0])
+
+    def close(self) -> None:
+        for h in self.timers_set:
+            h.cancel()
+
+
+__all__ = ["DEADLINE", "RealtimeChannel", "RealtimeReceiver"]
