@@ -33,7 +33,7 @@ SETTINGS = {
 
 def _spec(task: str, method: str, settings: ChannelSettings, seed: int) -> EpisodeSpec:
     return EpisodeSpec(episode=3, seed=seed, task=task, n_agents=4, method=method,
-                       settings=settings.to_dict(), clock="realtime", step_ms=STEP_MS)
+                       settings=settings, clock="realtime", step_ms=STEP_MS)
 
 
 def _copies(ep: ProxyEpisode, t: int, rng: np.random.Generator) -> list[bytes]:

@@ -4,20 +4,28 @@ proxy handles, without the proxy knowing anything about MCAP.
 The proxy calls these methods from its event loop, in order, for every episode it runs.  All
 arguments are the library's own objects (no copies are made for a no-op observer):
 
+* ``on_episode_spec(episode, spec)``             -- the episode's start message body (the
+  :class:`~agentcomm.protocol.lockstep.EpisodeSpec` as a dict), first of all;
 * ``on_episode_start(episode, seed, settings)``  -- ``settings`` is the ChannelSettings dict,
   before the first step of the episode;
 * ``on_raw(key, payload)``                        -- every message received on ``tx/*`` (wire
-  bytes as they arrived, also the malformed ones), and every message the proxy publishes on
-  ``rx/<receiver>``;
+  bytes as they arrived, also the malformed ones), every message the proxy publishes on
+  ``rx/<receiver>``, and every role's rejection report (``ctl/rejected/<role>/<id>``);
 * ``on_transmit(episode, step, tx, topology)``    -- the channel's decision for every copy sent
   at ``step`` (:class:`agentcomm.channel.core.Transmission`, arrays (1, L, C));
 * ``on_deliver(episode, step, delivery, topology)`` -- what every link hands its receiver at
-  ``step`` (:class:`agentcomm.channel.core.Delivery`, arrays (1, L[, D]));
+  ``step`` (:class:`agentcomm.channel.core.Delivery`, arrays (1, L[, D])); lockstep only;
 * ``on_truth(episode, step, truth)``              -- the environment's ground truth after the
   step (a small dict of lists: ``pos``, ``goals``, ``progress`` or ``objects``, ``team``);
   only sent when the observer's ``wants_truth`` is true;
+* ``on_result(episode, record)``                  -- the environment's result of the episode
+  (the EpisodeRecord as a dict); only sent when ``wants_results`` is true;
+* ``on_rejections(role, ident, report)``          -- a role's rejection counts by kind;
 * ``on_episode_end(episode, load)``               -- the proxy's load counters of the episode;
 * ``close()``                                     -- once, when the proxy exits (also on errors).
+
+Every hook is required (:class:`NullObserver` is a base with no-ops to inherit from), so the
+proxy calls them without probing.
 
 An observer is loaded with ``agentcomm proxy --observer package.module:factory`` (the factory
 is called with ``run=<run id>`` and ``path=<--record value or None>``) or with ``--record
@@ -29,24 +37,36 @@ from __future__ import annotations
 import importlib
 from typing import Any, Protocol, runtime_checkable
 
+#: Every hook of a ProxyObserver, checked when one is loaded.
+HOOKS = ("on_episode_spec", "on_episode_start", "on_raw", "on_transmit", "on_deliver",
+         "on_truth", "on_result", "on_rejections", "on_episode_end", "close")
+
 
 @runtime_checkable
 class ProxyObserver(Protocol):
     wants_truth: bool
+    wants_results: bool
 
+    def on_episode_spec(self, episode: int, spec: dict[str, Any]) -> None: ...
     def on_episode_start(self, episode: int, seed: int, settings: dict[str, Any]) -> None: ...
     def on_raw(self, key: str, payload: bytes) -> None: ...
     def on_transmit(self, episode: int, step: int, tx: Any, topology: Any) -> None: ...
     def on_deliver(self, episode: int, step: int, delivery: Any, topology: Any) -> None: ...
     def on_truth(self, episode: int, step: int, truth: dict[str, Any]) -> None: ...
+    def on_result(self, episode: int, record: dict[str, Any]) -> None: ...
+    def on_rejections(self, role: str, ident: str, report: dict[str, Any]) -> None: ...
     def on_episode_end(self, episode: int, load: dict[str, Any]) -> None: ...
     def close(self) -> None: ...
 
 
 class NullObserver:
-    """The default: observes nothing, costs nothing."""
+    """The default: observes nothing, costs nothing (and a base for partial observers)."""
 
     wants_truth = False
+    wants_results = False
+
+    def on_episode_spec(self, episode, spec) -> None:
+        pass
 
     def on_episode_start(self, episode, seed, settings) -> None:
         pass
@@ -61,6 +81,12 @@ class NullObserver:
         pass
 
     def on_truth(self, episode, step, truth) -> None:
+        pass
+
+    def on_result(self, episode, record) -> None:
+        pass
+
+    def on_rejections(self, role, ident, report) -> None:
         pass
 
     def on_episode_end(self, episode, load) -> None:
@@ -86,11 +112,9 @@ def load_observer(spec: str | None, record: str | None, run: str) -> ProxyObserv
         raise ValueError(f"{mod_name!r} has no {attr or 'make_proxy_observer'!r}: recording "
                          "needs a factory returning a ProxyObserver (agentcomm/protocol/hooks.py)")
     obs = factory(run=run, path=record)
-    for name in ("on_episode_start", "on_raw", "on_transmit", "on_deliver", "on_truth",
-                 "on_episode_end", "close"):
-        if not callable(getattr(obs, name, None)):
-            raise ValueError(f"observer from {spec} lacks {name}() "
-                             "(see agentcomm/protocol/hooks.py)")
-    if not hasattr(obs, "wants_truth"):
-        obs.wants_truth = True
+    missing = [name for name in HOOKS if not callable(getattr(obs, name, None))]
+    missing += [f for f in ("wants_truth", "wants_results") if not hasattr(obs, f)]
+    if missing:
+        raise ValueError(f"observer from {spec} lacks {', '.join(missing)} (subclass "
+                         "agentcomm.protocol.hooks.NullObserver; see that module)")
     return obs

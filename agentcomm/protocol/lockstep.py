@@ -80,7 +80,7 @@ class EpisodeSpec:
     task: str
     n_agents: int
     method: str
-    settings: dict[str, Any]
+    settings: ChannelSettings
     task_params: dict[str, Any] = field(default_factory=dict)
     method_params: dict[str, Any] = field(default_factory=dict)
     truth: bool = False          # publish per-step ground truth (for a recorder)
@@ -93,8 +93,14 @@ class EpisodeSpec:
 
     @staticmethod
     def from_body(body: dict[str, Any]) -> EpisodeSpec:
+        """The spec of a start message body (``to_body``'s inverse).  Raises WireError, or
+        SettingsError (a ValueError) for channel settings that cannot be built."""
+        settings = body.get("settings")
+        if not isinstance(settings, dict):
+            raise WireError(f"bad episode start body: settings is {type(settings).__name__}, "
+                            "expected a map")
         try:
-            return EpisodeSpec(**body)
+            return EpisodeSpec(**{**body, "settings": ChannelSettings.from_dict(settings)})
         except TypeError as exc:
             raise WireError(f"bad episode start body: {exc}") from None
 
@@ -115,14 +121,14 @@ class EpisodeSpec:
         if header.sender != ENVIRONMENT:
             raise WireError(f"start from node {header.sender}, not from the environment")
         spec = EpisodeSpec.from_body(body)
-        spec.task_obj(), spec.method_obj(), spec.channel_settings  # noqa: B018 - validate
+        spec.task_obj(), spec.method_obj()  # validate
         if not isinstance(spec.policy, str):  # built by the agents only (their hosts have it)
             raise WireError(f"episode start names policy {spec.policy!r}, not a string")
         return spec
 
     @property
     def channel_settings(self) -> ChannelSettings:
-        return ChannelSettings.from_dict(self.settings)
+        return self.settings
 
     def task_obj(self) -> Task:
         return _task(self.task, self.n_agents, json.dumps(self.task_params, sort_keys=True))

@@ -34,7 +34,7 @@ def plan_episodes(settings: BenchSettings, *, clock: str = "lockstep",
                 for e, seed in enumerate(settings.seeds()):
                     spec = EpisodeSpec(
                         episode=len(out), seed=seed, task=task, n_agents=settings.n_agents,
-                        method=method, settings=cond.channel.to_dict(),
+                        method=method, settings=cond.channel,
                         task_params=settings.task_params.get(task, {}),
                         method_params=settings.method_params.get(method, {}),
                         truth=truth, clock=clock, step_ms=cond.channel.step_ms,

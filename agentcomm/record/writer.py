@@ -228,8 +228,9 @@ class Recorder:
     ``log_time`` in ns of an event (default: wall-clock now).  ``raw=False`` drops wire bytes.
     """
 
-    #: The proxy publishes the environment's ground truth to observers that want it.
+    #: The proxy hands the environment's ground truth and results to observers that want them.
     wants_truth = True
+    wants_results = True
 
     def __init__(self, path: str | Path, *, run: dict[str, Any] | None = None,
                  chunk_size: int = CHUNK_SIZE, flush_interval: float = FLUSH_INTERVAL,
@@ -470,6 +471,10 @@ class Recorder:
         keep = {k: v for k, v in _jsonable(scores).items() if k in SCORE_KEYS}
         self._json(S.TOPIC_EPISODE_END, self._now(episode, END_STEP),
                    {"episode": int(episode), "scores": keep, "result": _jsonable(scores)})
+
+    def on_rejections(self, role: str, ident: str, report: dict[str, Any]) -> None:
+        """Nothing more to write: the report is in the recording already, as the raw message
+        the proxy hands to :meth:`on_raw`."""
 
     def on_raw(self, key: str, payload: bytes, episode: int = 0, step: int = 0) -> None:
         if not self._raw:

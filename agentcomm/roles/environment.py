@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import time
 from dataclasses import asdict
 from typing import Any
@@ -270,7 +271,7 @@ async def run(config: RoleConfig) -> tuple[int, BenchResults | None]:
             seconds = time.perf_counter() - started
         except (RoleFailure, ProtocolError, ValueError) as exc:
             msg = str(exc)
-            log(config.label, f"error: {msg}")
+            log(config.label, f"error: {msg}", logging.ERROR)
             rt.put(rt.keys.ctl("error"), control(0, 0, ENVIRONMENT, BROADCAST,
                                                  {"role": "env", "message": msg}))
             return 1, None

@@ -13,10 +13,10 @@ Messages of an episode whose start has not arrived yet are kept until it does.
 from __future__ import annotations
 
 import asyncio
+import logging
 import os
 import signal
 import traceback
-from typing import Any
 
 from agentcomm.protocol.hostile import SequenceGuard, reject_unstarted
 from agentcomm.protocol.lockstep import (
@@ -30,6 +30,7 @@ from agentcomm.protocol.lockstep import (
     obs_body,
     sources_for,
 )
+from agentcomm.protocol.realtime import RealtimeReceiver
 from agentcomm.roles import realtime
 from agentcomm.transport.runtime import RoleConfig, Runtime, log
 from agentcomm.wire import (
@@ -50,7 +51,7 @@ class Node:
         self.rt, self.node = rt, node
         self.keys = rt.keys
         self.senders: dict[int, SenderEpisode] = {}
-        self.receivers: dict[int, Any] = {}
+        self.receivers: dict[int, ReceiverEpisode | RealtimeReceiver] = {}
         self.specs: dict[int, EpisodeSpec] = {}
         self.early: dict[int, list[tuple[str, bytes]]] = {}
         self.guards: dict[int, SequenceGuard] = {}  # per-link seq of deliveries (lockstep)
@@ -119,8 +120,8 @@ class Node:
             self.finished.add(ep)
         self.senders.pop(ep, None)
         r = self.receivers.pop(ep, None)
-        if r is not None and hasattr(r, "close"):
-            r.close()
+        if isinstance(r, RealtimeReceiver):
+            r.close()  # its deadline timers
         self.early.pop(ep, None)
         self.guards.pop(ep, None)
         self.sender_t.pop(ep, None)
@@ -234,9 +235,10 @@ async def run(config: RoleConfig, node: int) -> int:
         await rt.stop.wait()
         reject_unstarted(rt, n.early)  # wrong episode ids are rejections too
         if rt.error is not None:
-            log(config.label, f"error: {rt.error}")
+            log(config.label, f"error: {rt.error}", logging.ERROR)
             if os.environ.get("AGENTCOMM_DEBUG"):  # `up --debug`: the traceback, after the line
-                log(config.label, "".join(traceback.format_exception(rt.error)).rstrip())
+                log(config.label, "".join(traceback.format_exception(rt.error)).rstrip(),
+                    logging.ERROR)
             return 1
         if rt.interrupted:  # a signal, not the run's end: say so
             log(config.label, f"stopped by {rt.interrupted}")

@@ -9,12 +9,14 @@ the last step it publishes the episode's load on ``ctl/load``.
 
 from __future__ import annotations
 
+import logging
 import os
 from typing import Any
 
 from agentcomm.protocol.hooks import NullObserver, ProxyObserver
 from agentcomm.protocol.hostile import SequenceGuard, reject_unstarted, rejection_report
 from agentcomm.protocol.lockstep import PROXY, EpisodeSpec, ProtocolError, ProxyEpisode, control
+from agentcomm.protocol.realtime import RealtimeChannel
 from agentcomm.settings import ChannelSettings
 from agentcomm.transport.runtime import RoleConfig, Runtime, log
 from agentcomm.wire import ENVIRONMENT, Header, Kind, WireError, decode_control, decode_data
@@ -25,7 +27,7 @@ MAX_EARLY = 100_000
 class Proxy:
     def __init__(self, rt: Runtime, observer: ProxyObserver) -> None:
         self.rt, self.keys, self.observer = rt, rt.keys, observer
-        self.episodes: dict[int, Any] = {}
+        self.episodes: dict[int, ProxyEpisode | RealtimeChannel] = {}
         self.early: dict[int, list[tuple[str, bytes]]] = {}
         self.guards: dict[int, SequenceGuard] = {}  # per-link seq of copies in (lockstep)
         self.finished: set[int] = set()  # a replayed start or copy of these is refused
@@ -57,10 +59,8 @@ class Proxy:
             self.episodes[spec.episode] = proxy_episode(spec, self)
         else:
             self.episodes[spec.episode] = ProxyEpisode(spec)
-        spec_hook = getattr(self.observer, "on_episode_spec", None)  # optional (the recorder)
-        if spec_hook is not None:
-            spec_hook(spec.episode, spec.to_body())
-        self.observer.on_episode_start(spec.episode, spec.seed, spec.settings)
+        self.observer.on_episode_spec(spec.episode, spec.to_body())
+        self.observer.on_episode_start(spec.episode, spec.seed, spec.settings.to_dict())
         for k, p in self.early.pop(spec.episode, []):
             self.n_early -= 1
             self.on_tx(k, p)
@@ -145,7 +145,7 @@ class Proxy:
         self.observer.on_truth(header.episode, int(body.get("step", -1)), body)
 
     def on_result(self, key: str, payload: bytes) -> None:
-        """The environment's result of an episode, for observers with ``on_result``."""
+        """The environment's result of an episode (for observers that want results)."""
         try:
             header, body = decode_control(payload)
         except WireError as exc:
@@ -155,16 +155,14 @@ class Proxy:
 
     def on_rejected(self, key: str, payload: bytes) -> None:
         """A role's rejection counts (``ctl/rejected/<role>/<id>``): into the recording, as
-        raw wire messages (and to ``observer.on_rejections`` where the observer has it)."""
+        raw wire messages, and to ``observer.on_rejections``."""
         try:
             _, body = decode_control(payload)
         except WireError as exc:
             self.rt.reject(f"bad rejection report on {key}: {exc}")
             return
         self.observer.on_raw(key, payload)
-        hook = getattr(self.observer, "on_rejections", None)
-        if hook is not None:
-            hook(str(body.get("role")), str(body.get("id")), body)
+        self.observer.on_rejections(str(body.get("role")), str(body.get("id")), body)
 
     def on_end(self, key: str, payload: bytes) -> None:
         try:
@@ -176,13 +174,13 @@ class Proxy:
         self.guards.pop(episode, None)
         if ep is not None:
             self.finished.add(episode)
-        if ep is not None and hasattr(ep, "close"):
-            ep.close()
+        if isinstance(ep, RealtimeChannel):
+            ep.close()  # its timers
 
 
 async def run(config: RoleConfig, observer: ProxyObserver | None = None) -> int:
     observer = observer or NullObserver()
-    if getattr(observer, "wants_truth", False):
+    if observer.wants_truth:
         config.claims["truth"] = True
     try:
         async with Runtime(config) as rt:
@@ -191,9 +189,9 @@ async def run(config: RoleConfig, observer: ProxyObserver | None = None) -> int:
             rt.subscribe(rt.keys.ctl("end"), p.on_end)
             rt.subscribe(rt.keys.tx_all, p.on_tx)
             rt.subscribe(rt.keys.ctl("rejected/**"), p.on_rejected)
-            if getattr(observer, "wants_truth", False):
+            if observer.wants_truth:
                 rt.subscribe(rt.keys.ctl("truth"), p.on_truth)
-            if callable(getattr(observer, "on_result", None)):  # optional (the recorder)
+            if observer.wants_results:
                 rt.subscribe(rt.keys.ctl("result"), p.on_result)
             rt.announce()
             log(config.label, f"up on run {config.run}")
@@ -203,7 +201,7 @@ async def run(config: RoleConfig, observer: ProxyObserver | None = None) -> int:
                 p.on_rejected(rt.keys.ctl("rejected/proxy/proxy"), rejection_report(
                     "proxy", "proxy", os.getpid(), rt.rejections))
             if rt.error is not None:
-                log(config.label, f"error: {rt.error}")
+                log(config.label, f"error: {rt.error}", logging.ERROR)
                 return 1
             if rt.interrupted:  # a signal, not the run's end: say so
                 log(config.label, f"stopped by {rt.interrupted}")

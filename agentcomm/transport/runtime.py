@@ -11,6 +11,7 @@ import asyncio
 import contextlib
 import gc
 import json
+import logging
 import os
 import signal
 import sys
@@ -52,9 +53,39 @@ class RoleConfig:
         return self.role if self.ident == self.role else f"{self.role} {self.ident}"
 
 
-def log(label: str, message: str) -> None:
-    sys.stderr.write(f"[{label} pid {os.getpid()}] {message}\n")
-    sys.stderr.flush()
+#: The level of the roles' logs: debug, info (default), warning or error.
+LOG_ENV = "AGENTCOMM_LOG"
+#: Zenoh's own logs follow $RUST_LOG, errors only by default (zenoh-python's examples do so).
+ZENOH_LOG_DEFAULT = "error"
+_logger = logging.getLogger("agentcomm.roles")
+_logging_ready = False
+
+
+def setup_logging() -> None:
+    """Role logs through :mod:`logging` on stderr as ``[role pid N] message``, at the level of
+    $AGENTCOMM_LOG; Zenoh's own logs from $RUST_LOG.  Idempotent."""
+    global _logging_ready
+    if _logging_ready:
+        return
+    raw = os.environ.get(LOG_ENV, "info")
+    level = logging.getLevelName(raw.upper())
+    if not isinstance(level, int):
+        raise NetError(f"${LOG_ENV}={raw!r}: use debug, info, warning or error")
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("[%(role)s pid %(process)d] %(message)s"))
+    _logger.addHandler(handler)
+    _logger.setLevel(level)
+    _logger.propagate = False
+    with contextlib.suppress(Exception):  # already initialised in this process
+        zenoh.init_log_from_env_or(ZENOH_LOG_DEFAULT)
+    _logging_ready = True
+
+
+def log(label: str, message: str, level: int = logging.INFO) -> None:
+    """Log ``message`` of the role ``label`` (see :func:`setup_logging`)."""
+    if not _logging_ready:
+        setup_logging()
+    _logger.log(level, message, extra={"role": label})
 
 
 class Runtime:
@@ -85,6 +116,7 @@ class Runtime:
         # start-up made out of the collector's way and collect the young generation rarely.
         gc.freeze()
         gc.set_threshold(50_000, 50, 100)
+        setup_logging()
         self.session = open_session(self.config.endpoints)
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):  # not main thread
@@ -230,7 +262,7 @@ class Runtime:
         if now - self._last_log > 1.0:
             self._last_log = now
             log(self.config.label, f"rejected a message ({self.bad_messages} so far, "
-                                   f"{kind}): {why}")
+                                   f"{kind}): {why}", logging.WARNING)
 
     def publish_rejections(self) -> None:
         """Publish the rejection counts by kind on ``ctl/rejected/<role>/<id>`` (the proxy

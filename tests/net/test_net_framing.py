@@ -56,7 +56,7 @@ def test_batched_actions_equal_one_episode_actions(task: str, method: str) -> No
     from agentcomm.wire import Header, Kind
 
     specs = [EpisodeSpec(episode=e, seed=42 + e, task=task, n_agents=4, method=method,
-                         settings=ChannelSettings().to_dict()) for e in range(5)]
+                         settings=ChannelSettings()) for e in range(5)]
     got: dict[int, np.ndarray] = {}
     queued = []
     batch = ActBatch(lambda ep, t, a: got.__setitem__(ep, a), queued.append)

@@ -40,7 +40,7 @@ def test_in_memory_protocol_equals_in_process(task: str, method: str) -> None:
         ref = _reference(task, method, settings, seeds)
         for j, seed in enumerate(seeds):
             spec = EpisodeSpec(episode=j, seed=seed, task=task, n_agents=4, method=method,
-                               settings=settings.to_dict())
+                               settings=settings)
             scores, load = run_episode_in_memory(spec)
             assert scores["performance"] == ref.scores["performance"][j], (name, seed)
             steps = load["n_steps"]
