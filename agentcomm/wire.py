@@ -72,8 +72,34 @@ _HALF = 1 << 15
 _U32 = 1 << 32
 
 
+class RejectKind(str, enum.Enum):
+    """Why a role refused a message: carried by the error that refused it (never read from
+    its text), counted by kind and published on ``ctl/rejected/<role>/<id>``."""
+
+    TRUNCATED = "truncated"            # shorter than its header or frame says
+    FRAME = "frame"                    # a malformed frame of messages
+    BAD_MAGIC = "bad_magic"
+    BAD_VERSION = "bad_version"
+    OVERSIZED = "oversized"            # beyond MAX_BODY / MAX_ELEMENTS
+    LENGTH = "length"                  # lengths that disagree, a non-canonical encoding
+    NESTED = "nested"                  # a control body nested too deep
+    MSGPACK = "msgpack"                # a body that is not msgpack
+    BAD_BODY = "bad_body"              # msgpack, but not the fields the message needs
+    BAD_KIND = "bad_kind"              # unknown or misplaced kind or encoding
+    WRONG_EPISODE = "wrong_episode"    # an episode that never started or is not in flight
+    SPOOFED_SENDER = "spoofed_sender"  # a sender that may not send this, or on this key
+    REPLAY = "replay"                  # a message seen before (sequence, old step, duplicate)
+    WRONG_STEP = "wrong_step"          # a step the receiver is not at
+    OTHER = "other"
+
+
 class WireError(ValueError):
-    """Malformed message or unencodable value; the message names the field and the bad value."""
+    """Malformed message or unencodable value; the message names the field and the bad value,
+    ``kind`` says what kind of rejection it is."""
+
+    def __init__(self, message: str, kind: RejectKind = RejectKind.OTHER) -> None:
+        super().__init__(message)
+        self.kind = kind
 
 
 class Kind(enum.IntEnum):
@@ -144,7 +170,7 @@ def _as_kind(value: Any) -> Kind:
         raise WireError(
             f"unknown kind {value!r} (expected one of "
             + ", ".join(f"{k.value} {k.name}" for k in Kind)
-            + ")"
+            + ")", RejectKind.BAD_KIND
         ) from None
 
 
@@ -155,7 +181,7 @@ def _as_encoding(value: Any) -> Encoding:
         raise WireError(
             f"unknown encoding {value!r} (expected one of "
             + ", ".join(f"{e.value} {e.name}" for e in Encoding)
-            + ")"
+            + ")", RejectKind.BAD_KIND
         ) from None
 
 
@@ -203,7 +229,8 @@ class Header:
         ):
             value = _as_int(name, getattr(self, name))
             if name == "body_len" and value > MAX_BODY:
-                raise WireError(f"body_len {value} exceeds MAX_BODY {MAX_BODY}")
+                raise WireError(f"body_len {value} exceeds MAX_BODY {MAX_BODY}",
+                                RejectKind.OVERSIZED)
             _check_range(name, value, hi)
             object.__setattr__(self, name, value)
 
@@ -232,23 +259,25 @@ class Header:
         """
         size = len(data)
         if size < HEADER_SIZE:
-            raise WireError(f"truncated header: {size} bytes (expected at least {HEADER_SIZE})")
+            raise WireError(f"truncated header: {size} bytes (expected at least {HEADER_SIZE})",
+                            RejectKind.TRUNCATED)
         (magic, version, kind, sender, receiver, stamp, seq, copy, encoding, episode, body_len) = (
             _HEADER.unpack_from(data, 0)
         )
         if magic != MAGIC:
-            raise WireError(f"bad magic {magic!r} (expected {MAGIC!r})")
+            raise WireError(f"bad magic {magic!r} (expected {MAGIC!r})", RejectKind.BAD_MAGIC)
         if version != VERSION:
-            raise WireError(f"bad version {version} (expected {VERSION})")
+            raise WireError(f"bad version {version} (expected {VERSION})", RejectKind.BAD_VERSION)
         kind = _as_kind(kind)
         encoding = _as_encoding(encoding)
         # Size cap before the length comparison so a hostile length is reported as such.
         if body_len > MAX_BODY:
-            raise WireError(f"body_len {body_len} exceeds MAX_BODY {MAX_BODY}")
+            raise WireError(f"body_len {body_len} exceeds MAX_BODY {MAX_BODY}",
+                            RejectKind.OVERSIZED)
         if body_len != size - HEADER_SIZE:
             raise WireError(
-                f"body_len {body_len} disagrees with {size - HEADER_SIZE} bytes after the header"
-            )
+                f"body_len {body_len} disagrees with {size - HEADER_SIZE} bytes after the header",
+                RejectKind.LENGTH)
         return cls(kind, sender, receiver, stamp, seq, copy, encoding, episode, body_len)
 
 
@@ -306,7 +335,8 @@ def _as_vector(values: Any) -> np.ndarray:
     if vec.ndim != 1:
         raise WireError(f"values must be 1-D, got shape {vec.shape}")
     if vec.size > MAX_ELEMENTS:
-        raise WireError(f"element count {vec.size} exceeds MAX_ELEMENTS {MAX_ELEMENTS}")
+        raise WireError(f"element count {vec.size} exceeds MAX_ELEMENTS {MAX_ELEMENTS}",
+                        RejectKind.OVERSIZED)
     return vec
 
 
@@ -334,7 +364,7 @@ def encode_payload(values: np.ndarray, encoding: Encoding) -> bytes:
             q = np.append(q, np.uint8(0))  # odd count: the last byte's low nibble stays 0
         return ((q[0::2] << 4) | q[1::2]).astype(np.uint8).tobytes()
     if vec.size:
-        raise WireError(f"encoding NONE carries no elements, got {vec.size}")
+        raise WireError(f"encoding NONE carries no elements, got {vec.size}", RejectKind.BAD_KIND)
     return b""
 
 
@@ -344,12 +374,12 @@ def decode_payload(data: bytes, n: int, encoding: Encoding) -> np.ndarray:
     n = _as_int("n", n)
     _check_range("n", n, MAX_ELEMENTS)
     if encoding is Encoding.NONE and n:
-        raise WireError(f"n {n} with encoding NONE (expected 0)")
+        raise WireError(f"n {n} with encoding NONE (expected 0)", RejectKind.BAD_KIND)
     expected = _payload_len(n, encoding)
     if len(data) != expected:
         raise WireError(
-            f"payload is {len(data)} bytes, expected {expected} for n={n} {encoding.name}"
-        )
+            f"payload is {len(data)} bytes, expected {expected} for n={n} {encoding.name}",
+            RejectKind.LENGTH)
     if encoding is Encoding.F32:
         # astype copies: the result is native-endian, writable and does not pin ``data``.
         return np.frombuffer(data, dtype="<f4").astype(np.float32)
@@ -360,7 +390,7 @@ def decode_payload(data: bytes, n: int, encoding: Encoding) -> np.ndarray:
         q[1::2] = packed & 0x0F
         if n % 2 and q[n]:
             # Canonical form only: a nonzero pad nibble means the bytes were not made by us.
-            raise WireError(f"Q4 padding nibble is {int(q[n])} (expected 0)")
+            raise WireError(f"Q4 padding nibble is {int(q[n])} (expected 0)", RejectKind.LENGTH)
         return _Q4_LEVELS[q[:n]]
     return np.zeros(0, dtype=np.float32)
 
@@ -375,7 +405,9 @@ def _unpack_body(message: bytes | bytearray | memoryview) -> tuple[Header, Any]:
     try:
         body = msgpack.unpackb(memoryview(message)[HEADER_SIZE:], **_UNPACK_KW)
     except _DECODE_ERRORS as exc:
-        raise WireError(f"msgpack error in body: {type(exc).__name__}: {exc}") from None
+        deep = isinstance(exc, msgpack.exceptions.StackError | RecursionError)
+        raise WireError(f"msgpack error in body: {type(exc).__name__}: {exc}",
+                        RejectKind.NESTED if deep else RejectKind.MSGPACK) from None
     return header, body
 
 
@@ -421,19 +453,22 @@ def decode_data(message: bytes) -> DataMessage:
     """Parse a DATA message; every deviation from the canonical encoding raises WireError."""
     header, body = _unpack_body(message)
     if header.kind is not Kind.DATA:
-        raise WireError(f"kind {header.kind.name} is not DATA")
+        raise WireError(f"kind {header.kind.name} is not DATA", RejectKind.BAD_KIND)
     if type(body) is not dict:
-        raise WireError(f"DATA body is a {type(body).__name__}, expected a map")
+        raise WireError(f"DATA body is a {type(body).__name__}, expected a map",
+                        RejectKind.BAD_BODY)
     keys = list(body)
     if keys != ["n", "p"]:
-        raise WireError(f"DATA body keys {keys!r} (expected ['n', 'p'])")
+        raise WireError(f"DATA body keys {keys!r} (expected ['n', 'p'])", RejectKind.BAD_BODY)
     n, payload = body["n"], body["p"]
     if type(n) is not int:  # bool is an int subclass; msgpack true must not pass as 1
-        raise WireError(f"DATA body n is {type(n).__name__} {n!r}, expected an integer")
+        raise WireError(f"DATA body n is {type(n).__name__} {n!r}, expected an integer",
+                        RejectKind.BAD_BODY)
     if type(payload) is not bytes:
-        raise WireError(f"DATA body p is {type(payload).__name__}, expected bin")
+        raise WireError(f"DATA body p is {type(payload).__name__}, expected bin",
+                        RejectKind.BAD_BODY)
     if not 0 <= n <= MAX_ELEMENTS:
-        raise WireError(f"n {n} out of range (expected 0..{MAX_ELEMENTS})")
+        raise WireError(f"n {n} out of range (expected 0..{MAX_ELEMENTS})", RejectKind.OVERSIZED)
     values = decode_payload(payload, n, header.encoding)
     # Keys, types and lengths are right, so a size mismatch can only be a non-minimal msgpack
     # form (e.g. n as uint32).  Rejecting it keeps wire_size exact for every accepted message.
@@ -441,8 +476,7 @@ def decode_data(message: bytes) -> DataMessage:
     if header.body_len != canonical:
         raise WireError(
             f"DATA body is {header.body_len} bytes, canonical encoding of n={n} "
-            f"{header.encoding.name} is {canonical}"
-        )
+            f"{header.encoding.name} is {canonical}", RejectKind.LENGTH)
     return DataMessage(header, values)
 
 
@@ -453,7 +487,8 @@ def _check_depth(body: Any) -> None:
     while stack:
         obj, depth = stack.pop()
         if depth > MAX_DEPTH:
-            raise WireError(f"control body nested {depth} deep (expected at most {MAX_DEPTH})")
+            raise WireError(f"control body nested {depth} deep (expected at most {MAX_DEPTH})",
+                            RejectKind.NESTED)
         if isinstance(obj, dict):
             stack.extend((v, depth + 1) for v in obj.values() if isinstance(v, (dict, list)))
         elif isinstance(obj, list):
@@ -462,11 +497,13 @@ def _check_depth(body: Any) -> None:
 
 def _check_control(header: Header, body: Any) -> None:
     if header.kind is Kind.DATA:
-        raise WireError("kind DATA is not a control message (use decode_data)")
+        raise WireError("kind DATA is not a control message (use decode_data)", RejectKind.BAD_KIND)
     if header.encoding is not Encoding.NONE:
-        raise WireError(f"encoding {header.encoding.name} on a {header.kind.name} (expected NONE)")
+        raise WireError(f"encoding {header.encoding.name} on a {header.kind.name} (expected NONE)",
+                        RejectKind.BAD_KIND)
     if type(body) is not dict:
-        raise WireError(f"{header.kind.name} body is a {type(body).__name__}, expected a map")
+        raise WireError(f"{header.kind.name} body is a {type(body).__name__}, expected a map",
+                        RejectKind.BAD_BODY)
     _check_depth(body)
 
 
@@ -493,7 +530,7 @@ def encode_control(
     except (TypeError, ValueError, OverflowError) as exc:
         raise WireError(f"control body is not msgpack-serialisable: {exc}") from None
     if len(packed) > MAX_BODY:
-        raise WireError(f"body_len {len(packed)} exceeds MAX_BODY {MAX_BODY}")
+        raise WireError(f"body_len {len(packed)} exceeds MAX_BODY {MAX_BODY}", RejectKind.OVERSIZED)
     header = Header(
         kind,
         sender,
@@ -527,7 +564,7 @@ def wire_size(n: int, encoding: Encoding) -> int:
     n = _as_int("n", n)
     _check_range("n", n, MAX_ELEMENTS)
     if encoding is Encoding.NONE and n:
-        raise WireError(f"n {n} with encoding NONE (expected 0)")
+        raise WireError(f"n {n} with encoding NONE (expected 0)", RejectKind.BAD_KIND)
     return HEADER_SIZE + _body_size(n, _payload_len(n, encoding))
 
 

@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from agentcomm.wire import WireError
+from agentcomm.wire import RejectKind, WireError
 
 _DTYPES = {"<f4", "<f8", "<i8", "<i4", "|b1", "|u1", "<u2"}
 
@@ -24,15 +24,16 @@ def pack_array(a: np.ndarray) -> list[Any]:
 def unpack_array(v: Any) -> np.ndarray:
     """The array packed by :func:`pack_array`; anything else raises WireError."""
     if not (isinstance(v, list) and len(v) == 3):
-        raise WireError(f"array field is {type(v).__name__}, expected [dtype, shape, bytes]")
+        raise WireError(f"array field is {type(v).__name__}, expected [dtype, shape, bytes]",
+                        RejectKind.BAD_BODY)
     dt, shape, data = v
     if dt not in _DTYPES or not isinstance(data, bytes) or not isinstance(shape, list):
-        raise WireError(f"array field has bad dtype/shape/bytes ({dt!r})")
+        raise WireError(f"array field has bad dtype/shape/bytes ({dt!r})", RejectKind.BAD_BODY)
     if not all(isinstance(s, int) and 0 <= s <= 1 << 20 for s in shape) or len(shape) > 8:
-        raise WireError(f"array shape {shape!r} is not a list of sizes")
+        raise WireError(f"array shape {shape!r} is not a list of sizes", RejectKind.BAD_BODY)
     dtype = np.dtype(dt)
     count = int(np.prod(shape)) if shape else 1
     if count * dtype.itemsize != len(data):
         raise WireError(f"array of shape {shape} {dt} needs {count * dtype.itemsize} bytes, "
-                        f"got {len(data)}")
+                        f"got {len(data)}", RejectKind.LENGTH)
     return np.frombuffer(data, dtype=dtype).reshape(shape).copy()

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import struct
 
-from agentcomm.wire import MAX_BODY, WireError
+from agentcomm.wire import MAX_BODY, RejectKind, WireError
 
 FRAME_MAGIC = b"AF"
 FRAME_VERSION = 1
@@ -43,23 +43,26 @@ def pack_frame(messages: list[bytes]) -> bytes:
 def unpack_frame(payload: bytes) -> list[bytes]:
     """The messages of a frame; anything malformed raises WireError (nothing is returned)."""
     if len(payload) < _HEAD.size:
-        raise WireError(f"truncated frame header: {len(payload)} bytes")
+        raise WireError(f"truncated frame header: {len(payload)} bytes", RejectKind.TRUNCATED)
     magic, version, reserved, count = _HEAD.unpack_from(payload, 0)
     if magic != FRAME_MAGIC or version != FRAME_VERSION or reserved:
-        raise WireError(f"bad frame header (magic {magic!r}, version {version})")
+        raise WireError(f"bad frame header (magic {magic!r}, version {version})",
+                        RejectKind.FRAME)
     if count > MAX_MESSAGES:
-        raise WireError(f"frame of {count} messages exceeds {MAX_MESSAGES}")
+        raise WireError(f"frame of {count} messages exceeds {MAX_MESSAGES}", RejectKind.FRAME)
     out, pos, size = [], _HEAD.size, len(payload)
     view = memoryview(payload)
     for _ in range(count):
         if pos + 4 > size:
-            raise WireError("truncated frame: length prefix missing")
+            raise WireError("truncated frame: length prefix missing", RejectKind.TRUNCATED)
         (n,) = _LEN.unpack_from(payload, pos)
         pos += 4
         if n > MAX_BODY + 64 or pos + n > size:
-            raise WireError(f"frame message of {n} bytes disagrees with the frame length")
+            raise WireError(f"frame message of {n} bytes disagrees with the frame length",
+                            RejectKind.FRAME)
         out.append(bytes(view[pos:pos + n]))
         pos += n
     if pos != size:
-        raise WireError(f"{size - pos} stray bytes after the frame's {count} messages")
+        raise WireError(f"{size - pos} stray bytes after the frame's {count} messages",
+                        RejectKind.FRAME)
     return out

@@ -1,11 +1,12 @@
 """Hostile input: what a role must survive on every key it subscribes to, and how rejections
 are counted.
 
-* :func:`classify` names the kind of a rejection from its reason (``bad_magic``,
-  ``truncated``, ``length``, ``msgpack``, ...), so a role can count rejections per kind;
+* every rejection has a :class:`~agentcomm.wire.RejectKind` (``bad_magic``, ``truncated``,
+  ``length``, ``msgpack``, ...), carried by the error that caused it (:func:`kind_of`), never
+  read from its text, so a role counts rejections per kind;
 * :class:`RejectLedger` holds those counts (and the last reason of each kind) and tells when
   they are worth publishing again;
-* :class:`SequenceGuard`, :func:`stop_problem` and :func:`reject_unstarted` are the checks
+* :class:`SequenceGuard`, :func:`check_stop` and :func:`reject_unstarted` are the checks
   the roles make before they act on a message.
 
 Everything here is pure (no Zenoh).  The fuzzer that makes hostile messages lives with the
@@ -19,42 +20,28 @@ import struct
 import time
 from dataclasses import dataclass, field
 
+from agentcomm.protocol.lockstep import ProtocolError
 from agentcomm.wire import (
     COORDINATOR,
     ENVIRONMENT,
     Kind,
+    RejectKind,
+    WireError,
     encode_control,
 )
 
 _HEADER = struct.Struct("!2sBBHHHHBBII")
 PROXY = 0xFFFF  # the proxy's node id on the wire (agentcomm.protocol.lockstep.PROXY = BROADCAST)
 
-#: (kind, words any of which in a rejection reason mark it), first match wins.
-KINDS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("truncated", ("truncated",)),
-    ("frame", ("frame",)),
-    ("bad_magic", ("bad magic",)),
-    ("bad_version", ("bad version",)),
-    ("oversized", ("exceeds max_body", "exceeds max_elements", "too large")),
-    ("length", ("disagrees", "canonical encoding", "payload of", "expected length")),
-    ("nested", ("nested", "depth")),
-    ("msgpack", ("msgpack",)),
-    ("bad_kind", ("not a valid kind", "kind ", "encoding ")),
-    ("wrong_episode", ("never started", "not in flight", "unknown episode")),
-    ("spoofed_sender", ("from node", "on agentcomm/", "not one of its senders", "sender",
-                        "not a sender", "not a receiver")),
-    ("replay", ("replay", "sequence", "seq ", "old step", "duplicate")),
-    ("wrong_step", ("for step", "at step", "while the")),
-)
 
-
-def classify(reason: str) -> str:
-    """The kind of a rejection, from its reason text (``other`` if none matches)."""
-    low = reason.lower()
-    for kind, words in KINDS:
-        if any(w in low for w in words):
-            return kind
-    return "other"
+def kind_of(exc: BaseException) -> RejectKind:
+    """The kind of the rejection an exception raised while handling a message: the kind it
+    carries (WireError, ProtocolError), BAD_BODY for a body without the fields it needs."""
+    if isinstance(exc, WireError | ProtocolError):
+        return exc.kind
+    if isinstance(exc, KeyError | IndexError | TypeError | ValueError):
+        return RejectKind.BAD_BODY
+    return RejectKind.OTHER
 
 
 @dataclass
@@ -69,12 +56,13 @@ class RejectLedger:
     _published_total: int = 0
     _published_at: float = 0.0
 
-    def add(self, reason: str) -> str:
-        kind = classify(reason)
-        self.counts[kind] = self.counts.get(kind, 0) + 1
-        self.last[kind] = reason[:300]
+    def add(self, reason: str, kind: RejectKind) -> str:
+        """Count a rejection of ``kind``; ``reason`` is kept as the last one of its kind."""
+        k = kind.value
+        self.counts[k] = self.counts.get(k, 0) + 1
+        self.last[k] = reason[:300]
         self.total += 1
-        return kind
+        return k
 
     def due(self, now: float | None = None) -> bool:
         now = time.monotonic() if now is None else now
@@ -90,19 +78,17 @@ class RejectLedger:
 # --- checks the roles make -------------------------------------------------------------------
 
 
-def stop_problem(payload: bytes) -> str | None:
-    """Why a message on ``ctl/stop`` is not a genuine stop (None if it is one): it must be a
-    well-formed CONTROL message from the environment."""
-    from agentcomm.wire import WireError, decode_control
-    try:
-        header, _ = decode_control(payload)
-    except WireError as exc:
-        return f"bad stop: {exc}"
+def check_stop(payload: bytes) -> None:
+    """Raise (WireError, ProtocolError) unless a message on ``ctl/stop`` is a genuine stop: a
+    well-formed CONTROL message from the environment, for episode 0."""
+    from agentcomm.wire import decode_control
+    header, _ = decode_control(payload)
     if header.kind is not Kind.CONTROL or header.sender != ENVIRONMENT:
-        return f"stop from node {header.sender} ({header.kind.name}), not from the environment"
+        raise ProtocolError(f"stop from node {header.sender} ({header.kind.name}), not from "
+                            "the environment", RejectKind.SPOOFED_SENDER)
     if header.episode != 0:  # run-wide control messages carry episode 0
-        return f"stop for unknown episode {header.episode} (a stop is run-wide: episode 0)"
-    return None
+        raise ProtocolError(f"stop for unknown episode {header.episode} (a stop is run-wide: "
+                            "episode 0)", RejectKind.WRONG_EPISODE)
 
 
 class SequenceGuard:
@@ -149,7 +135,7 @@ def reject_unstarted(rt, early: dict[int, list]) -> int:
     n = 0
     for ep in sorted(early):
         for key, _ in early[ep]:
-            rt.reject(f"{key}: episode {ep} never started")
+            rt.reject(f"{key}: episode {ep} never started", RejectKind.WRONG_EPISODE)
             n += 1
     early.clear()
     return n

@@ -56,6 +56,7 @@ from agentcomm.wire import (
     Encoding,
     Header,
     Kind,
+    RejectKind,
     WireError,
     decode_control,
     encode_data,
@@ -68,7 +69,12 @@ ENCODING_OF_BITS = {32: Encoding.F32, 4: Encoding.Q4}
 
 
 class ProtocolError(RuntimeError):
-    """A message that does not fit the protocol state (wrong step, unknown link, ...)."""
+    """A message that does not fit the protocol state (wrong step, unknown link, ...);
+    ``kind`` says what kind of rejection it is (the roles count them by kind)."""
+
+    def __init__(self, message: str, kind: RejectKind = RejectKind.OTHER) -> None:
+        super().__init__(message)
+        self.kind = kind
 
 
 @dataclass(frozen=True)
@@ -98,11 +104,11 @@ class EpisodeSpec:
         settings = body.get("settings")
         if not isinstance(settings, dict):
             raise WireError(f"bad episode start body: settings is {type(settings).__name__}, "
-                            "expected a map")
+                            "expected a map", RejectKind.BAD_BODY)
         try:
             return EpisodeSpec(**{**body, "settings": ChannelSettings.from_dict(settings)})
         except TypeError as exc:
-            raise WireError(f"bad episode start body: {exc}") from None
+            raise WireError(f"bad episode start body: {exc}", RejectKind.BAD_BODY) from None
 
     @staticmethod
     def ended_episode(payload: bytes) -> int:
@@ -110,7 +116,8 @@ class EpisodeSpec:
         Raises WireError."""
         header, _ = decode_control(payload)
         if header.sender != ENVIRONMENT:
-            raise WireError(f"episode end from node {header.sender}, not from the environment")
+            raise WireError(f"episode end from node {header.sender}, not from the environment",
+                            RejectKind.SPOOFED_SENDER)
         return header.episode
 
     @staticmethod
@@ -119,7 +126,8 @@ class EpisodeSpec:
         channel that can be built.  Raises WireError, ValueError, TypeError or KeyError."""
         header, body = decode_control(payload)
         if header.sender != ENVIRONMENT:
-            raise WireError(f"start from node {header.sender}, not from the environment")
+            raise WireError(f"start from node {header.sender}, not from the environment",
+                            RejectKind.SPOOFED_SENDER)
         spec = EpisodeSpec.from_body(body)
         spec.task_obj(), spec.method_obj()  # validate
         if not isinstance(spec.policy, str):  # built by the agents only (their hosts have it)
@@ -219,9 +227,10 @@ class EnvEpisode:
         """Take one agent's action; True once every agent has acted at step ``t``."""
         if t != self.t:
             raise ProtocolError(f"action of agent {agent} for step {t} while the environment "
-                                f"is at step {self.t} (episode {self.spec.episode})")
+                                f"is at step {self.t} (episode {self.spec.episode})",
+                                RejectKind.WRONG_STEP)
         if not 0 <= agent < self.task.n_agents:
-            raise ProtocolError(f"action from unknown agent {agent}")
+            raise ProtocolError(f"action from unknown agent {agent}", RejectKind.SPOOFED_SENDER)
         self.actions[agent] = action
         return len(self.actions) == self.task.n_agents
 
@@ -313,7 +322,7 @@ def encoding_of(bits: int) -> Encoding:
         return ENCODING_OF_BITS[bits]
     except KeyError:
         raise ProtocolError(f"a method sent {bits} bits per element; the wire carries 32 (F32) "
-                            "or 4 (Q4)") from None
+                            "or 4 (Q4)", RejectKind.BAD_KIND) from None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -359,14 +368,16 @@ class ProxyEpisode:
     def on_data(self, header: Header, values: np.ndarray) -> None:
         if header.sender not in self.pending:
             raise ProtocolError(f"DATA from node {header.sender}, which sends nothing in "
-                                f"episode {self.spec.episode}")
+                                f"episode {self.spec.episode}", RejectKind.SPOOFED_SENDER)
         if (header.sender, header.receiver) not in self.link_of:
-            raise ProtocolError(f"DATA on unknown link {header.sender}->{header.receiver}")
+            raise ProtocolError(f"DATA on unknown link {header.sender}->{header.receiver}",
+                                RejectKind.SPOOFED_SENDER)
         if header.copy >= self.copies:
-            raise ProtocolError(f"DATA copy {header.copy} but the method sends {self.copies}")
+            raise ProtocolError(f"DATA copy {header.copy} but the method sends {self.copies}",
+                                RejectKind.BAD_BODY)
         if header.sender in self.ended:
             raise ProtocolError(f"DATA from node {header.sender} after its END_OF_STEP "
-                                f"of step {self.t}")
+                                f"of step {self.t}", RejectKind.REPLAY)
         self.pending[header.sender].append((header, values))
 
     def on_end(self, sender: int, t: int) -> StepResult | None:
@@ -378,9 +389,11 @@ class ProxyEpisode:
         (then :meth:`transmit_step` takes the step)."""
         if t != self.t:
             raise ProtocolError(f"END_OF_STEP of node {sender} for step {t} while the proxy "
-                                f"is at step {self.t} (episode {self.spec.episode})")
+                                f"is at step {self.t} (episode {self.spec.episode})",
+                                RejectKind.WRONG_STEP)
         if sender not in self.pending:
-            raise ProtocolError(f"END_OF_STEP from node {sender}, not a sender here")
+            raise ProtocolError(f"END_OF_STEP from node {sender}, not a sender here",
+                                RejectKind.SPOOFED_SENDER)
         self.ended.add(sender)
         return len(self.ended) >= len(self.senders)
 
@@ -487,22 +500,25 @@ class ReceiverEpisode:
 
     def on_obs(self, t: int, obs: np.ndarray) -> np.ndarray | None:
         if t != self.t:
-            raise ProtocolError(f"agent {self.agent}: observation for step {t} at step {self.t}")
+            raise ProtocolError(f"agent {self.agent}: observation for step {t} at step {self.t}",
+                                RejectKind.WRONG_STEP)
         self.obs[t] = obs
         return self._try_act()
 
     def on_data(self, header: Header, values: np.ndarray) -> None:
         if header.sender not in self.slot_of:
             raise ProtocolError(f"agent {self.agent}: DATA from {header.sender}, not one of its "
-                                "senders")
+                                "senders", RejectKind.SPOOFED_SENDER)
         self.rx.append((header, values))
 
     def on_end(self, t: int, body: dict) -> np.ndarray | None:
         if t != self.t:
-            raise ProtocolError(f"agent {self.agent}: END_OF_STEP for step {t} at step {self.t}")
+            raise ProtocolError(f"agent {self.agent}: END_OF_STEP for step {t} at step {self.t}",
+                                RejectKind.WRONG_STEP)
         if body.get("n") != len(self.rx):
             raise ProtocolError(f"agent {self.agent}: END_OF_STEP of step {t} announces "
-                                f"{body.get('n')} deliveries, {len(self.rx)} arrived")
+                                f"{body.get('n')} deliveries, {len(self.rx)} arrived",
+                                RejectKind.LENGTH)
         self.ended[t] = body
         return self._try_act()
 
@@ -592,7 +608,7 @@ def obs_body(body: dict) -> tuple[int, np.ndarray, np.ndarray | None]:
     """(t, observation, sources or None) of an ``obs/<agent>`` body."""
     t = body.get("t")
     if type(t) is not int:
-        raise WireError(f"observation body has no integer step t ({t!r})")
+        raise WireError(f"observation body has no integer step t ({t!r})", RejectKind.BAD_BODY)
     obs = unpack_array(body["obs"]) if "obs" in body else None
     if body.get("src_is_obs"):
         src = obs[None]

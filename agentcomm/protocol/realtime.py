@@ -36,7 +36,7 @@ from agentcomm.core import Inbox, PolicyInput, Topology
 from agentcomm.protocol.clock import TimerHandle, Timers
 from agentcomm.protocol.lockstep import EpisodeSpec, ProtocolError, ProxyEpisode
 from agentcomm.tasks.policy import MessageAges
-from agentcomm.wire import Header, serial_newer
+from agentcomm.wire import Header, RejectKind, serial_newer
 
 #: Fraction of the step period after its observation at which an agent acts.
 DEADLINE = 0.75
@@ -168,7 +168,8 @@ class RealtimeReceiver:
     def on_data(self, header: Header, values: np.ndarray) -> None:
         j = self.slot_of.get(header.sender)
         if j is None:
-            raise ProtocolError(f"agent {self.agent}: DATA from {header.sender}")
+            raise ProtocolError(f"agent {self.agent}: DATA from {header.sender}",
+                                RejectKind.SPOOFED_SENDER)
         old = self.newest.get(j)
         if old is None or serial_newer(header.stamp, old[0].stamp):
             self.newest[j] = (header, values)

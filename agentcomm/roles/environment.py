@@ -25,7 +25,15 @@ from agentcomm.protocol.lockstep import PROXY, EnvEpisode, ProtocolError, contro
 from agentcomm.protocol.plan import merge_claims, needs_coordinator, plan_episodes, record_of
 from agentcomm.roles.faults import ProxyLost, ProxyRestart
 from agentcomm.transport.runtime import RoleConfig, RoleFailure, Runtime, log
-from agentcomm.wire import BROADCAST, ENVIRONMENT, Header, Kind, WireError, decode_control
+from agentcomm.wire import (
+    BROADCAST,
+    ENVIRONMENT,
+    Header,
+    Kind,
+    RejectKind,
+    WireError,
+    decode_control,
+)
 
 HEARTBEAT_S = 0.25
 #: What a load report must carry (agentcomm.protocol.lockstep.ProxyEpisode.load).
@@ -110,40 +118,43 @@ class Environment:
             header, body = decode_control(payload)
             ep = self.inflight.get(header.episode)
             if ep is None:
-                raise ProtocolError(f"action for episode {header.episode}, not in flight")
+                raise ProtocolError(f"action for episode {header.episode}, not in flight",
+                                    RejectKind.WRONG_EPISODE)
             agent = int(self.keys.last(key))
             if agent != header.sender:
-                raise ProtocolError(f"action of agent {header.sender} on {key}")
+                raise ProtocolError(f"action of agent {header.sender} on {key}",
+                                    RejectKind.SPOOFED_SENDER)
             t = body.get("t")
             if type(t) is not int:
-                raise WireError(f"action without an integer step ({t!r})")
+                raise WireError(f"action without an integer step ({t!r})", RejectKind.BAD_BODY)
             if ep.on_action(agent, t, unpack_array(body["a"])):
                 fut = self.act_futs.get(header.episode)
                 if fut is not None and not fut.done():
                     fut.set_result(None)
         except (WireError, ProtocolError, KeyError, ValueError) as exc:
-            self.rt.reject(f"{key}: {type(exc).__name__}: {exc}")
+            self.rt.reject_error(key, exc)
 
     def on_load(self, key: str, payload: bytes) -> None:
         try:
             header, body = decode_control(payload)
         except WireError as exc:
-            self.rt.reject(f"{key}: {exc}")
+            self.rt.reject_error(key, exc)
             return
         if header.sender != PROXY or header.kind is not Kind.CONTROL:
             self.rt.reject(f"{key}: load report from node {header.sender} "
-                           f"({header.kind.name}), not from the proxy")
+                           f"({header.kind.name}), not from the proxy", RejectKind.SPOOFED_SENDER)
             return
         bad = [k for k in LOAD_KEYS if type(body.get(k)) is not int]
         if bad:
             self.rt.reject(f"{key}: load report of episode {header.episode} without integer "
-                           f"{', '.join(bad)}")
+                           f"{', '.join(bad)}", RejectKind.BAD_BODY)
             return
         fut = self.load_futs.get(header.episode)
         if fut is not None and not fut.done():
             fut.set_result(body)
         else:  # the future exists from before the start: anything else is not in flight
-            self.rt.reject(f"{key}: load report of episode {header.episode}, not in flight")
+            self.rt.reject(f"{key}: load report of episode {header.episode}, not in flight",
+                           RejectKind.WRONG_EPISODE)
 
     # -- episodes -------------------------------------------------------------------------------
     async def run_episode(self, planned) -> EpisodeRecord:

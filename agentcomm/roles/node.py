@@ -38,6 +38,7 @@ from agentcomm.wire import (
     ENVIRONMENT,
     Header,
     Kind,
+    RejectKind,
     WireError,
     decode_control,
     decode_data,
@@ -69,7 +70,7 @@ class Node:
         try:
             spec = EpisodeSpec.from_start(payload)
         except (WireError, ValueError, TypeError, KeyError) as exc:
-            self.rt.reject(f"bad start on {key}: {exc}")
+            self.rt.reject_error(f"bad start on {key}", exc)
             return
         claimed = self.claims.get("method")
         if claimed is not None and claimed != spec.method:
@@ -79,7 +80,7 @@ class Node:
             return
         ep = spec.episode
         if ep in self.specs or ep in self.finished:
-            self.rt.reject(f"{key}: duplicate start of episode {ep} (replayed)")
+            self.rt.reject(f"{key}: duplicate start of episode {ep} (replayed)", RejectKind.REPLAY)
             return
         self.specs[ep] = spec
         if spec.clock == "lockstep":
@@ -111,7 +112,7 @@ class Node:
         try:
             episode = EpisodeSpec.ended_episode(payload)
         except WireError as exc:
-            self.rt.reject(f"bad episode end on {key}: {exc}")
+            self.rt.reject_error(f"bad episode end on {key}", exc)
             return
         self._forget(episode)
 
@@ -131,15 +132,16 @@ class Node:
         try:
             header = Header.unpack(payload)
         except WireError as exc:
-            self.rt.reject(f"{key}: {exc}")
+            self.rt.reject_error(key, exc)
             return
         ep = header.episode
         if ep not in self.specs:
             if ep in self.finished:
-                self.rt.reject(f"{key}: message of episode {ep}, which is over (replayed)")
+                self.rt.reject(f"{key}: message of episode {ep}, which is over (replayed)",
+                               RejectKind.REPLAY)
                 return
             if self.n_early >= MAX_EARLY:
-                self.rt.reject(f"{key}: episode {ep} never started")
+                self.rt.reject(f"{key}: episode {ep} never started", RejectKind.WRONG_EPISODE)
                 return
             self.early.setdefault(ep, []).append((key, payload))
             self.n_early += 1
@@ -148,20 +150,23 @@ class Node:
             if "/obs/" in key:
                 if header.sender != ENVIRONMENT or header.kind is not Kind.CONTROL:
                     raise ProtocolError(f"observation from node {header.sender} "
-                                        f"({header.kind.name}), not from the environment")
+                                        f"({header.kind.name}), not from the environment",
+                                        RejectKind.SPOOFED_SENDER)
                 self._obs(ep, payload)
             elif header.kind is Kind.DATA:
                 r = self.receivers.get(ep)
                 if r is None:
-                    raise ProtocolError(f"delivery to {self.rt.config.label}, not a receiver")
+                    raise ProtocolError(f"delivery to {self.rt.config.label}, not a receiver",
+                                        RejectKind.SPOOFED_SENDER)
                 dm = decode_data(payload)
                 if dm.header.receiver != self.node:
-                    raise ProtocolError(f"delivery for node {dm.header.receiver} on {key}")
+                    raise ProtocolError(f"delivery for node {dm.header.receiver} on {key}",
+                                        RejectKind.SPOOFED_SENDER)
                 guard = self.guards.get(ep)
                 why = guard and guard.problem(dm.header.sender, dm.header.receiver,
                                               dm.header.seq)
                 if why:
-                    raise ProtocolError(why)
+                    raise ProtocolError(why, RejectKind.REPLAY)
                 r.on_data(dm.header, dm.values)
                 if guard is not None:
                     guard.accept(dm.header.sender, dm.header.receiver)
@@ -170,32 +175,36 @@ class Node:
                 r = self.receivers.get(ep)
                 if r is None:
                     raise ProtocolError(f"END_OF_STEP to {self.rt.config.label}, "
-                                        "not a receiver")
+                                        "not a receiver", RejectKind.SPOOFED_SENDER)
                 if header.sender != PROXY or header.kind is not Kind.END_OF_STEP:
                     raise ProtocolError(f"END_OF_STEP from node {header.sender} "
-                                        f"({header.kind.name}), not from the proxy")
+                                        f"({header.kind.name}), not from the proxy",
+                                        RejectKind.SPOOFED_SENDER)
                 t = body.get("t")
                 if type(t) is not int:
-                    raise WireError(f"END_OF_STEP without an integer step ({t!r})")
+                    raise WireError(f"END_OF_STEP without an integer step ({t!r})",
+                                    RejectKind.BAD_BODY)
                 action = r.on_end(t, body)
                 if action is not None:
                     self._publish_action(ep, t, action)
         except (WireError, ProtocolError, KeyError, IndexError, ValueError, TypeError) as exc:
-            self.rt.reject(f"{key} (episode {ep}): {type(exc).__name__}: {exc}")
+            self.rt.reject_error(f"{key} (episode {ep})", exc)
 
     def _obs(self, ep: int, payload: bytes) -> None:
         _, body = decode_control(payload)
         t, obs, src = obs_body(body)
         if obs is None and ep in self.receivers:
-            raise WireError(f"observation of step {t} carries no obs for a receiver")
+            raise WireError(f"observation of step {t} carries no obs for a receiver",
+                            RejectKind.BAD_BODY)
         sender = self.senders.get(ep)
         if sender is not None:
             if src is None:
-                raise WireError(f"observation of step {t} carries no sources for a sender")
+                raise WireError(f"observation of step {t} carries no sources for a sender",
+                                RejectKind.BAD_BODY)
             want = self.sender_t.get(ep, 0)
             if t != want:  # a replayed observation must not make us send a step again
                 raise ProtocolError(f"observation for step {t} while the sender is at step "
-                                    f"{want} (old step: replayed?)")
+                                    f"{want} (old step: replayed?)", RejectKind.REPLAY)
             self.sender_t[ep] = t + 1
             for msg in sender.step(t, src):
                 self.rt.put(self.tx_key, msg)

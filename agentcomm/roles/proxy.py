@@ -19,7 +19,15 @@ from agentcomm.protocol.lockstep import PROXY, EpisodeSpec, ProtocolError, Proxy
 from agentcomm.protocol.realtime import RealtimeChannel
 from agentcomm.settings import ChannelSettings
 from agentcomm.transport.runtime import RoleConfig, Runtime, log
-from agentcomm.wire import ENVIRONMENT, Header, Kind, WireError, decode_control, decode_data
+from agentcomm.wire import (
+    ENVIRONMENT,
+    Header,
+    Kind,
+    RejectKind,
+    WireError,
+    decode_control,
+    decode_data,
+)
 
 MAX_EARLY = 100_000
 
@@ -41,7 +49,7 @@ class Proxy:
         try:
             spec = EpisodeSpec.from_start(payload)
         except (WireError, ValueError, TypeError, KeyError) as exc:
-            self.rt.reject(f"bad start on {key}: {exc}")
+            self.rt.reject_error(f"bad start on {key}", exc)
             return
         if self.claimed is not None and spec.channel_settings not in (
                 self.claimed, ChannelSettings(step_ms=self.claimed.step_ms)):
@@ -50,7 +58,8 @@ class Proxy:
                 f"this proxy was started with {self.claimed.label()}"))
             return
         if spec.episode in self.episodes or spec.episode in self.finished:
-            self.rt.reject(f"{key}: duplicate start of episode {spec.episode} (replayed)")
+            self.rt.reject(f"{key}: duplicate start of episode {spec.episode} (replayed)",
+                           RejectKind.REPLAY)
             return
         if spec.clock != "realtime":
             self.guards[spec.episode] = SequenceGuard()
@@ -70,16 +79,17 @@ class Proxy:
         try:
             header = Header.unpack(payload)
         except WireError as exc:
-            self.rt.reject(f"{key}: {exc}")
+            self.rt.reject_error(key, exc)
             return
         ep = self.episodes.get(header.episode)
         if ep is None:
             if header.episode in self.finished:
                 self.rt.reject(f"{key}: message of episode {header.episode}, which is over "
-                               "(replayed)")
+                               "(replayed)", RejectKind.REPLAY)
                 return
             if self.n_early >= MAX_EARLY:
-                self.rt.reject(f"{key}: episode {header.episode} never started")
+                self.rt.reject(f"{key}: episode {header.episode} never started",
+                               RejectKind.WRONG_EPISODE)
                 return
             self.early.setdefault(header.episode, []).append((key, payload))
             self.n_early += 1
@@ -87,17 +97,19 @@ class Proxy:
         try:
             sender = self.keys.last(key)
             if sender != ("coordinator" if header.sender == 0xFFFE else str(header.sender)):
-                raise ProtocolError(f"message from node {header.sender} on {key}")
+                raise ProtocolError(f"message from node {header.sender} on {key}",
+                                    RejectKind.SPOOFED_SENDER)
             if header.kind is Kind.DATA:
                 dm = decode_data(payload)
                 guard = self.guards.get(header.episode)
                 if guard is not None:
                     if header.stamp != ep.t % 65536:
                         raise ProtocolError(f"copy stamped step {header.stamp} while the proxy "
-                                            f"is at step {ep.t} (old step: replayed?)")
+                                            f"is at step {ep.t} (old step: replayed?)",
+                                            RejectKind.REPLAY)
                     why = guard.problem(header.sender, header.receiver, header.seq)
                     if why:
-                        raise ProtocolError(why)
+                        raise ProtocolError(why, RejectKind.REPLAY)
                 ep.on_data(dm.header, dm.values)
                 if guard is not None:
                     guard.accept(header.sender, header.receiver)
@@ -107,10 +119,10 @@ class Proxy:
             t = body.get("t")
             if header.kind is not Kind.END_OF_STEP or type(t) is not int:
                 raise WireError(f"expected END_OF_STEP with an integer step, got "
-                                f"{header.kind.name} t={t!r}")
+                                f"{header.kind.name} t={t!r}", RejectKind.BAD_KIND)
             res = ep.on_end(header.sender, t)
         except (WireError, ProtocolError, KeyError, IndexError, ValueError) as exc:
-            self.rt.reject(f"{key} (episode {header.episode}): {type(exc).__name__}: {exc}")
+            self.rt.reject_error(f"{key} (episode {header.episode})", exc)
             return
         if res is not None:
             self.publish_step(header.episode, ep, res)
@@ -140,7 +152,7 @@ class Proxy:
         try:
             header, body = decode_control(payload)
         except WireError as exc:
-            self.rt.reject(f"bad truth on {key}: {exc}")
+            self.rt.reject_error(f"bad truth on {key}", exc)
             return
         self.observer.on_truth(header.episode, int(body.get("step", -1)), body)
 
@@ -149,7 +161,7 @@ class Proxy:
         try:
             header, body = decode_control(payload)
         except WireError as exc:
-            self.rt.reject(f"bad result on {key}: {exc}")
+            self.rt.reject_error(f"bad result on {key}", exc)
             return
         self.observer.on_result(header.episode, body.get("record", body))
 
@@ -159,7 +171,7 @@ class Proxy:
         try:
             _, body = decode_control(payload)
         except WireError as exc:
-            self.rt.reject(f"bad rejection report on {key}: {exc}")
+            self.rt.reject_error(f"bad rejection report on {key}", exc)
             return
         self.observer.on_raw(key, payload)
         self.observer.on_rejections(str(body.get("role")), str(body.get("id")), body)
@@ -168,7 +180,7 @@ class Proxy:
         try:
             episode = EpisodeSpec.ended_episode(payload)
         except WireError as exc:
-            self.rt.reject(f"bad episode end on {key}: {exc}")
+            self.rt.reject_error(f"bad episode end on {key}", exc)
             return
         ep = self.episodes.pop(episode, None)
         self.guards.pop(episode, None)

@@ -26,7 +26,7 @@ from agentcomm.protocol.framing import is_frame, pack_frame, unpack_frame
 from agentcomm.transport.bridge import Bridge
 from agentcomm.transport.keys import Keys
 from agentcomm.transport.session import Endpoints, NetError, block_publisher, open_session
-from agentcomm.wire import WireError
+from agentcomm.wire import RejectKind, WireError
 
 DEFAULT_TIMEOUT = 30.0
 
@@ -161,10 +161,12 @@ class Runtime:
         self._declared.append(tok)
 
     def _on_stop(self, key: str, payload: bytes) -> None:
-        from agentcomm.protocol.hostile import stop_problem
-        why = stop_problem(payload)  # garbage on ctl/stop must not stop anyone
-        if why is not None:
-            self.reject(f"{key}: {why}")
+        from agentcomm.protocol.hostile import check_stop
+        from agentcomm.protocol.lockstep import ProtocolError
+        try:
+            check_stop(payload)  # garbage on ctl/stop must not stop anyone
+        except (WireError, ProtocolError) as exc:
+            self.reject_error(f"{key}: bad stop", exc)
             return
         self.stop.set()
 
@@ -189,7 +191,7 @@ class Runtime:
             try:
                 messages = unpack_frame(payload)
             except WireError as exc:
-                self.reject(f"{k}: {exc}")
+                self.reject_error(k, exc)
                 return
             for m in messages:
                 handler(k, m)
@@ -245,7 +247,7 @@ class Runtime:
                 try:
                     out.append(json.loads(reply.ok.payload.to_bytes()))
                 except ValueError:
-                    self.reject("config reply is not JSON")
+                    self.reject("config reply is not JSON", RejectKind.BAD_BODY)
         return out
 
     # -- errors ---------------------------------------------------------------------------------
@@ -254,15 +256,21 @@ class Runtime:
             self.error = exc
         self.stop.set()
 
-    def reject(self, why: str) -> None:
-        """Count and log (rate-limited) a malformed or unexpected message; never crash."""
+    def reject(self, why: str, kind: RejectKind) -> None:
+        """Count by kind and log (rate-limited) a malformed or unexpected message; never
+        crash."""
         self.bad_messages += 1
-        kind = self.rejections.add(why)
+        self.rejections.add(why, kind)
         now = time.monotonic()
         if now - self._last_log > 1.0:
             self._last_log = now
             log(self.config.label, f"rejected a message ({self.bad_messages} so far, "
-                                   f"{kind}): {why}", logging.WARNING)
+                                   f"{kind.value}): {why}", logging.WARNING)
+
+    def reject_error(self, context: str, exc: BaseException) -> None:
+        """:meth:`reject` for the error that refused a message (its kind is the error's)."""
+        from agentcomm.protocol.hostile import kind_of
+        self.reject(f"{context}: {type(exc).__name__}: {exc}", kind_of(exc))
 
     def publish_rejections(self) -> None:
         """Publish the rejection counts by kind on ``ctl/rejected/<role>/<id>`` (the proxy

@@ -1,0 +1,87 @@
+"""Rejection kinds are carried by the errors that refuse a message (agentcomm.wire.RejectKind),
+never read from their text: each hostile message of the fuzzer is refused with its own kind."""
+
+from __future__ import annotations
+
+import pytest
+from fuzzer import Fuzzer
+
+from agentcomm.protocol.framing import is_frame, unpack_frame
+from agentcomm.protocol.hostile import RejectLedger, check_stop, kind_of
+from agentcomm.protocol.lockstep import ProtocolError
+from agentcomm.wire import (
+    COORDINATOR,
+    ENVIRONMENT,
+    Kind,
+    RejectKind,
+    WireError,
+    decode_control,
+    encode_control,
+)
+
+#: Fuzzer generators whose messages are refused by decoding alone, and the kind they get.
+DECODING = {"_bad_magic": RejectKind.BAD_MAGIC, "_bad_version": RejectKind.BAD_VERSION,
+            "_truncated": RejectKind.TRUNCATED, "_length": RejectKind.LENGTH,
+            "_oversized": RejectKind.OVERSIZED,
+            # 4 billion elements announced in 5 bytes: msgpack refuses it (a plain ValueError,
+            # like incomplete input, so it counts as a msgpack rejection).
+            "_huge_array": RejectKind.MSGPACK,
+            "_nested": RejectKind.NESTED, "_bad_kind": RejectKind.BAD_KIND,
+            "_bad_frame": RejectKind.FRAME}
+
+
+def _decode(payload: bytes) -> None:
+    for m in unpack_frame(payload) if is_frame(payload) else [payload]:
+        decode_control(m)
+
+
+@pytest.mark.parametrize("generator", list(DECODING))
+def test_each_malformed_message_is_refused_with_its_kind(generator: str) -> None:
+    fuzz = Fuzzer(seed=3)
+    for _ in range(30):
+        _, payload = fuzz.message("agentcomm/r/ctl/start", ENVIRONMENT, generator)
+        with pytest.raises(WireError) as err:
+            _decode(payload)
+        want = DECODING[generator]
+        got = err.value.kind
+        # A frame whose length prefix runs past its end is truncated, not malformed.
+        assert got == want or (want is RejectKind.FRAME and got is RejectKind.TRUNCATED), \
+            (generator, got, str(err.value))
+
+
+def test_bodies_that_are_not_msgpack_are_msgpack_rejections() -> None:
+    fuzz = Fuzzer(seed=5)
+    kinds = set()
+    for _ in range(40):
+        _, payload = fuzz.message("agentcomm/r/obs/0", 0, "_msgpack")
+        try:
+            _decode(payload)
+        except WireError as exc:
+            kinds.add(exc.kind)
+    assert RejectKind.MSGPACK in kinds and kinds <= {RejectKind.MSGPACK, RejectKind.BAD_BODY}
+
+
+def test_a_stop_must_come_from_the_environment_for_episode_zero() -> None:
+    def stop(sender: int, episode: int) -> bytes:
+        return encode_control(Kind.CONTROL, sender=sender, receiver=0xFFFF, stamp=0,
+                              episode=episode, body={})
+
+    check_stop(stop(ENVIRONMENT, 0))  # genuine: no error
+    with pytest.raises(ProtocolError) as err:
+        check_stop(stop(COORDINATOR, 0))
+    assert err.value.kind is RejectKind.SPOOFED_SENDER
+    with pytest.raises(ProtocolError) as err:
+        check_stop(stop(ENVIRONMENT, 9))
+    assert err.value.kind is RejectKind.WRONG_EPISODE
+    with pytest.raises(WireError) as err:
+        check_stop(b"AC")
+    assert err.value.kind is RejectKind.TRUNCATED
+
+
+def test_the_ledger_counts_by_the_kind_given_whatever_the_reason_says() -> None:
+    ledger = RejectLedger()
+    ledger.add("a message saying 'bad magic' in words", RejectKind.REPLAY)
+    ledger.add("anything", kind_of(KeyError("a")))
+    ledger.add("anything", kind_of(ProtocolError("x", RejectKind.WRONG_STEP)))
+    assert ledger.counts == {"replay": 1, "bad_body": 1, "wrong_step": 1}
+    assert ledger.total == 3 and ledger.report()["last"]["replay"].startswith("a message")
