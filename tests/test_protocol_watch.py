@@ -8,7 +8,7 @@ tokens reach the supervisor before the environment's ``ctl/finished`` (the cause
 from __future__ import annotations
 
 from agentcomm.protocol.clock import VirtualClock
-from agentcomm.protocol.watch import SETTLE_S, ChildExit, RunWatch
+from agentcomm.protocol.watch import ACCOUNT_S, SETTLE_S, ChildExit, RunWatch
 
 AGENT0 = ChildExit("agent", "agent 0", 101, 0)
 ENV_OK = ChildExit("env", "env", 100, 0)
@@ -96,7 +96,9 @@ def test_a_lost_token_mid_run_fails_the_run_naming_the_role() -> None:
     w = _watch(clock)
     w.on_lost("proxy", 103)
     assert w.judge([], env_local=False, env_exit=None) is None
-    clock.advance(SETTLE_S)
+    clock.advance(ACCOUNT_S - 0.01)
+    assert w.judge([], env_local=False, env_exit=None) is None
+    clock.advance(0.01)
     verdict = w.judge([], env_local=False, env_exit=None)
     assert verdict is not None and not verdict.ok
     assert verdict.message.startswith("proxy (pid 103) lost its liveliness token during "
@@ -124,3 +126,14 @@ def test_finished_waits_for_the_records_while_the_environment_runs() -> None:
     assert w.judge([], env_local=True, env_exit=None) is None
     w.on_result(4)
     assert w.judge([], env_local=True, env_exit=None).ok
+
+
+def test_a_crash_without_an_account_is_reported_after_the_shorter_wait() -> None:
+    clock = VirtualClock()
+    w = _watch(clock)
+    crashed = ChildExit("agent", "agent 1", 104, 1)
+    assert w.judge([crashed], env_local=True, env_exit=None) is None
+    clock.advance(ACCOUNT_S)
+    verdict = w.judge([crashed], env_local=True, env_exit=None)
+    assert verdict is not None and verdict.message.startswith("agent 1 (pid 104) exited with "
+                                                              "status 1 during episode 2")

@@ -7,8 +7,10 @@ their tokens vanish) as soon as the stop reaches them, which on a loaded host is
 the supervisor's own loop has handled ``ctl/finished`` (it is a Zenoh router: forwarding runs
 on Zenoh's threads, its own delivery waits for the Python loop).  So an exit or a lost token
 seen before ``finished`` is not yet a failure: :class:`RunWatch` waits for the environment's
-account of the run (finished, an error, a failed attempt) for at most :data:`SETTLE_S`, and
-only then calls the run failed, naming the role, its pid and the episode and step in flight.
+account of the run (finished, an error, a failed attempt), at most :data:`SETTLE_S` after a
+clean exit (the run's end is surely on its way) and :data:`ACCOUNT_S` after anything else,
+and only then calls the run failed, naming the role, its pid and the episode and step in
+flight.
 """
 
 from __future__ import annotations
@@ -23,6 +25,10 @@ from agentcomm.protocol.clock import Clock
 #: normally tens of milliseconds behind (measured: 80 ms with two CPU hogs on 2 cores); a
 #: clean exit whose account never comes is reported after this.
 SETTLE_S = 5.0
+#: The same for a crash, a kill or a lost token (a frozen role): the environment's account of
+#: it (its error naming the episode and step) usually comes at once; this bounds how much
+#: later than its cause such a failure is reported.
+ACCOUNT_S = 2.0
 #: Silence of the environment beyond the step timeout after which the run is called stuck.
 SILENCE_MARGIN_S = 10.0
 
@@ -66,6 +72,7 @@ class RunWatch:
     total: int
     timeout: float
     settle_s: float = SETTLE_S
+    account_s: float = ACCOUNT_S
     records: int = 0
     inflight: list[list[int]] = field(default_factory=list)
     last_inflight: list[list[int]] = field(default_factory=list)  # the last non-empty report
@@ -134,7 +141,8 @@ class RunWatch:
         if bad or self.lost or self.env_error is not None:
             if self._anomaly_at is None:
                 self._anomaly_at = now
-            if not self._settled(now, env_local, env_exit):
+            clean = any(c.code == 0 for c in bad)
+            if not self._settled(now, env_local, env_exit, clean):
                 return None
             if bad:
                 c = bad[0]
@@ -153,11 +161,13 @@ class RunWatch:
                                   "is it running on this --run and endpoint?")
         return None
 
-    def _settled(self, now: float, env_local: bool, env_exit: int | None) -> bool:
+    def _settled(self, now: float, env_local: bool, env_exit: int | None,
+                 clean: bool) -> bool:
         """Whether the environment's account of an anomaly is in (or will never come)."""
         if self.env_error is not None or self.failed:
             return True
         if env_local and env_exit is not None and env_exit != 0:
             return True  # the environment died: no account is coming
         since = now if self._anomaly_at is None else self._anomaly_at
-        return now - since >= self.settle_s
+        wait = self.settle_s if clean or env_exit == 0 else self.account_s
+        return now - since >= wait

@@ -96,9 +96,10 @@ class Environment:
         if needs_coordinator(self.settings):
             need.add(("coordinator", "coordinator"))
         self.required = need
-        deadline = time.monotonic() + self.rt.config.options.get("start_timeout", self.timeout)
+        loop = asyncio.get_running_loop()  # its clock: virtual in tests
+        deadline = loop.time() + self.rt.config.options.get("start_timeout", self.timeout)
         while not need <= set(self.alive):
-            left = deadline - time.monotonic()
+            left = deadline - loop.time()
             if left <= 0:
                 missing = sorted(f"{r} {i}" if r != i else r for r, i in need - set(self.alive))
                 raise RoleFailure(
@@ -180,7 +181,7 @@ class Environment:
                     control(e, 0, ENVIRONMENT, BROADCAST, spec.to_body()))
         realtime = spec.clock == "realtime"
         step_s = spec.step_ms / 1000.0
-        t0 = time.monotonic()
+        t0 = loop.time()
         while not ep.done:
             self.proxy_restart.check()
             fut = self.act_futs[e] = loop.create_future()
@@ -192,7 +193,7 @@ class Environment:
                 await self.rt.wait(fut, step_s * 1.5 + self.timeout, lambda e=e, ep=ep, t=t: (
                     f"actions of agents {ep.missing()} in episode {e} at step {t}"))
                 next_tick = t0 + (t + 1) * step_s
-                await asyncio.sleep(max(0.0, next_tick - time.monotonic()))
+                await asyncio.sleep(max(0.0, next_tick - loop.time()))
             else:
                 await self.rt.wait(fut, self.timeout, lambda e=e, ep=ep, t=t: (
                     f"actions of agents {ep.missing()} in episode {e} at step {t}: is the "

@@ -21,7 +21,6 @@ ends the run (a restart is for runs whose roles are started by hand, e.g. on a L
 from __future__ import annotations
 
 import asyncio
-import time
 from dataclasses import replace
 from typing import Any
 
@@ -54,7 +53,7 @@ class ProxyRestart:
         """The proxy's token went away: end every wait of the episodes in flight."""
         if self.down:
             return
-        self.down_since = time.monotonic()
+        self.down_since = self.env.rt.loop.time()  # the loop's clock: virtual in tests
         self.lost_pid = pid
         self._back.clear()
         self.attempts += 1
@@ -113,7 +112,7 @@ class ProxyRestart:
             return
         deadline = self.down_since + env.timeout
         while PROXY not in env.alive:
-            left = deadline - time.monotonic()
+            left = deadline - env.rt.loop.time()
             if left <= 0:
                 failed = ", ".join(str(f["wire_episode"]) for f in self.failed) or "none"
                 raise RoleFailure(
@@ -129,7 +128,7 @@ class ProxyRestart:
         if self.down:
             self.check_claims()
             log(env.rt.config.label, f"a proxy (pid {env.alive[PROXY]}) is back after "
-                                     f"{time.monotonic() - self.down_since:.1f} s")
+                                     f"{env.rt.loop.time() - self.down_since:.1f} s")
             self.down_since = None
 
     def check_claims(self) -> None:

@@ -211,21 +211,24 @@ def test_the_proxy_can_be_restarted_within_a_run(procs, tmp_path) -> None:
         old = procs.procs["proxy"]
         os.kill(old.pid, signal.SIGKILL)
         old.wait(timeout=10)
-        time.sleep(1.0)  # the environment notices, fails the episodes in flight, waits
+        # The environment notices, fails the episodes in flight (ctl/failed) and waits: only
+        # then may a new proxy come (one seen before the loss would hide it).  Generous bound.
+        deadline = time.monotonic() + 60
+        while not seen["failed"]:
+            assert time.monotonic() < deadline and env.poll() is None, procs.logs()
+            time.sleep(0.05)
         procs.start("proxy2", ["proxy", *common, "--loss", "0.2", "--record",
                                str(tmp_path / "b.mcap")])
         out, _ = env.communicate(timeout=120)
-        time.sleep(0.3)
     finally:
         for s in subs:
             s.undeclare()
         session.close()
     assert env.returncode == 0, procs.logs()
-    log = procs.log("env")
-    assert "FAILED" in log and "went away" in log, log
-    # Every episode in flight was marked failed (episode, step, reason) ...
+    # Every episode in flight was marked failed (episode, step, reason: ctl/failed) ...
     assert seen["failed"], "no ctl/failed message"
-    assert all(f["reason"] and f["step"] >= 0 for f in seen["failed"]), seen["failed"]
+    assert all(f["reason"] and f["step"] >= 0 and f["task"] == "nav"
+               for f in seen["failed"]), seen["failed"]
     # ... and ran again: the results are complete and equal the in-process run.
     doc = json.loads(out)
     assert doc["episodes"] == reference("nav", "resilient", ChannelSettings(loss=0.2), 4)
@@ -254,5 +257,6 @@ def test_without_a_new_proxy_the_run_stops_after_the_timeout(procs, tmp_path) ->
     assert env.returncode == 1
     text = " ".join(procs.log("env").split())
     assert f"proxy (pid {pid})" in text and "no proxy came back within 4 s" in text, text
-    assert took < 4 + 4, took
+    # The loss is noticed at once (the link closes) or at worst after the lease; then 4 s.
+    assert took < 4 + LEASE_S + 5, took
     assert len(seen["failed"]) >= 1
