@@ -11,6 +11,7 @@ channel proxy      :mod:`.proxy`                ``python -m channel_proxy``
 supervisor (up)    :mod:`.supervisor`           ``agentcomm up``
 =================  ===========================  ===============================
 
-:mod:`.faults` handles a lost proxy; :mod:`.realtime` the realtime clock's receivers and
-proxy timers.
+:mod:`.faults` handles a lost proxy; :mod:`.realtime` puts the realtime schedule
+(:mod:`agentcomm.protocol.realtime`) on asyncio's timers.  What ``up`` concludes from exits,
+lost tokens and the environment's messages is :mod:`agentcomm.protocol.watch`.
 """
