@@ -180,3 +180,22 @@ def test_a_receiver_acts_at_its_deadline_with_the_newest_copy_per_sender() -> No
     assert inbox.present[0, 0, j] and inbox.stamp[0, 0, j] == 2
     assert not r.inbox().present.any()  # forgotten once taken
     assert clock.next_deadline() == pytest.approx(DEADLINE * STEP_MS / 1000.0)
+
+
+def test_a_latency_between_steps_lands_in_the_first_step_whose_deadline_follows() -> None:
+    """50 ms at 40 ms steps: released 10 ms into the next step, before its deadline (30 ms),
+    so realtime hands what lockstep hands with a one-step latency (same draws otherwise),
+    stale memory and conflicting evidence included."""
+    extra = dict(async_steps=2, stale_steps=2, conflict=0.2, loss=0.2)
+    for seed in (4, 5):
+        rt_spec = _spec("cp", "resilient", ChannelSettings(latency_ms=50.0, **extra), seed)
+        ls_spec = _spec("cp", "resilient", ChannelSettings(latency_ms=40.0, **extra), seed)
+        rng = np.random.default_rng(seed)
+        ref = ProxyEpisode(ls_spec)
+        sent = [_copies(ref, t, rng) for t in range(ref.n_steps)]
+        want = _lockstep(ls_spec, sent)
+        got, _ = _realtime(rt_spec, sent)
+        assert want and got.keys() == want.keys()
+        for key in want:
+            assert got[key][:2] == want[key][:2], key
+            assert np.array_equal(np.float32(got[key][2]), np.float32(want[key][2])), key

@@ -118,14 +118,29 @@ def test_silence_of_the_environment_beyond_the_timeout_is_a_stuck_run() -> None:
     assert verdict is not None and "no word from the environment for 20 s" in verdict.message
 
 
-def test_finished_waits_for_the_records_while_the_environment_runs() -> None:
+def test_finished_waits_for_the_records_even_once_the_environment_is_gone() -> None:
     clock = VirtualClock()
     w = _watch(clock)
     w.on_result(3)
     w.on_finished({"episodes": 4})
     assert w.judge([], env_local=True, env_exit=None) is None
+    clock.advance(1.0)
+    assert w.judge([ENV_OK], env_local=True, env_exit=0) is None
     w.on_result(4)
-    assert w.judge([], env_local=True, env_exit=None).ok
+    assert w.judge([ENV_OK], env_local=True, env_exit=0).ok
+
+
+def test_results_that_never_arrive_fail_the_run_instead_of_a_partial_success() -> None:
+    clock = VirtualClock()
+    w = _watch(clock, total=11)
+    w.on_finished({"episodes": 11})
+    clock.advance(SETTLE_S - 0.01)
+    assert w.judge([ENV_OK], env_local=True, env_exit=0) is None
+    clock.advance(0.01)
+    verdict = w.judge([ENV_OK], env_local=True, env_exit=0)
+    assert verdict is not None and not verdict.ok
+    assert verdict.message.startswith("the environment finished 11 episodes but only 0 "
+                                      "results reached up")
 
 
 def test_a_crash_without_an_account_is_reported_after_the_shorter_wait() -> None:

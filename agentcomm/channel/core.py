@@ -14,7 +14,7 @@ with the same code and therefore the same decisions (SPEC.md §8).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -405,16 +405,17 @@ class Channel:
                       self._conflict_copy(e, link, send_step, copy, kept, content)[:kept],
                       stale=False)
 
-    def stale_repeats(self, e: int, t: int) -> list[Handed]:
-        """D5 at step ``t``: the remembered copy of every link of episode ``e`` that will not
-        be refreshed at ``t``, handed again, as :meth:`deliver` hands it.  A link is refreshed
-        when ``t`` is one of its refresh steps and a copy is due then (decided up front by
-        :meth:`transmit`, so call this after ``transmit(t)`` and before the step's releases)."""
+    def stale_repeats(self, e: int, t: int, arriving: Collection[int] = ()) -> list[Handed]:
+        """D5 at step ``t``: the remembered copy of every link of episode ``e`` that is not
+        refreshed at ``t``, handed again, as :meth:`deliver` hands it.  A link is refreshed
+        when ``t`` is one of its refresh steps and a copy reaches it in the step: ``arriving``
+        names those links (the caller's schedule knows them; call this before the step's
+        releases, which then update the memory)."""
         period = int(self.params.stale_period[e])
         if not self.stale_on or period <= 1:
             return []
-        lo = max(0, t - self.max_delay)
-        due = (self.arrival[e, :, lo : t + 1] == t).any(axis=(-1, -2))
+        due = np.zeros(len(self.links), dtype=bool)
+        due[list(arriving)] = True
         fresh = rules.is_refresh(t, self.phase[e], period) & due
         out = []
         for li in np.flatnonzero((self.mem_step[e] >= 0) & ~fresh):

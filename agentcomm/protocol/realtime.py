@@ -7,12 +7,12 @@ bandwidth, budget, delays; ``release``: D5 and D6 when a copy reaches its receiv
 
 * each surviving copy is held on a timer for ``latency_ms`` (D1, in milliseconds, not rounded
   to steps) plus its D4 extra delay in steps times ``step_ms``;
-* a released copy counts at its decided arrival step, or at the proxy's current step if it is
-  late (on a loaded host a timer can fire after the proxy has moved on);
+* a released copy counts in the step whose action will use it: the step the proxy is at if
+  the receivers' deadline of that step (``DEADLINE`` of a period after the step began) has
+  not passed, else the next one (a timer that fires late counts later, as it should);
 * at every step the proxy hands each receiver its remembered copies again (D5), except on
-  links that a copy due in this step refreshes (known up front from the decisions); a copy
-  that is late (its timer fires after the receiver's deadline) then leaves its receiver
-  without that sender's copy for the step;
+  links that a copy planned for this step refreshes (its hold says which step it lands in);
+  a copy that is late then leaves its receiver without that sender's copy for the step;
 * :class:`RealtimeReceiver`: an agent acts at its deadline (``DEADLINE`` of the step period
   after its observation) with what has arrived since its previous action: per sender, the
   copy with the newest stamp.
@@ -26,6 +26,7 @@ use that flag).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -66,6 +67,8 @@ class RealtimeChannel:
         self.latency_s = s.latency_ms / 1000.0
         self.latency_steps = s.latency_steps
         self.t_now = -1                     # the last step transmitted
+        self.t_now_at = 0.0                 # when it was transmitted
+        self.landing: dict[int, set[int]] = {}  # step -> links a held copy is planned for
         self.timers_set: set[TimerHandle] = set()
         self.finished = False
         self.holds: list[float] = []        # every hold, in s (benchmarks read them)
@@ -85,6 +88,17 @@ class RealtimeChannel:
         """Seconds a copy sent at ``send_step`` and due at step ``arrival`` is held."""
         return self.latency_s + (arrival - send_step - self.latency_steps) * self.step_s
 
+    def landing_step(self, send_step: int, hold: float) -> int:
+        """The step whose action uses a copy sent at ``send_step`` and held ``hold`` s, when
+        its timer is on time: the first whose deadline comes after its release."""
+        late = (hold - DEADLINE * self.step_s) / self.step_s
+        return send_step + max(0, math.ceil(late - 1e-9))
+
+    def step_now(self) -> int:
+        """The step whose action will use a copy released now (see the module docstring)."""
+        past_deadline = self.timers.now() - self.t_now_at >= DEADLINE * self.step_s - 1e-9
+        return self.t_now + 1 if past_deadline else self.t_now
+
     def on_data(self, header: Header, values: np.ndarray) -> None:
         self.base.on_data(header, values)
 
@@ -95,29 +109,28 @@ class RealtimeChannel:
     def _transmit(self) -> None:
         t, tx, values = self.base.transmit_step()
         self.on_transmit(t, tx, self.topo)
-        self.t_now = t
-        for h in self.channel.stale_repeats(0, t):
-            self._send(h.link, h.send_step, h.copy, h.content)
+        self.t_now, self.t_now_at = t, self.timers.now()
         for li, c in np.argwhere(tx.reason[0] == rules.IN_FLIGHT):
             v = values.get((int(li), int(c)))
             if v is None:
                 continue
-            arrival = int(tx.arrival[0, li, c])
-            hold = self.hold(t, arrival)
+            hold = self.hold(t, int(tx.arrival[0, li, c]))
+            self.landing.setdefault(self.landing_step(t, hold), set()).add(int(li))
             self.timers_set.add(self.timers.call_later(hold, self._release, int(li), t, int(c),
-                                                       arrival, v))
+                                                       v))
             self.holds.append(hold)
+        for h in self.channel.stale_repeats(0, t, self.landing.pop(t, set())):
+            self._send(h.link, h.send_step, h.copy, h.content)
         if t + 1 >= self.n_steps:
             arrivals = self.channel.arrival[0]  # (L, T, C): the longest hold ends the episode
             longest = max((self.hold(s, int(a)) for s in range(self.n_steps)
                            for a in arrivals[:, s].reshape(-1) if a >= 0), default=0.0)
             self.timers_set.add(self.timers.call_later(longest + 0.01, self._finish))
 
-    def _release(self, li: int, send_step: int, c: int, arrival: int,
-                 values: np.ndarray) -> None:
+    def _release(self, li: int, send_step: int, c: int, values: np.ndarray) -> None:
         if self.finished:
             return
-        handed = self.channel.release(0, li, max(self.t_now, arrival), send_step, c, values)
+        handed = self.channel.release(0, li, self.step_now(), send_step, c, values)
         if handed is not None:
             self._send(li, send_step, c, handed.content)
 

@@ -83,6 +83,7 @@ class RunWatch:
     last_heard: float = 0.0
     #: When the first anomaly (an exit or a lost token before ``finished``) was seen.
     _anomaly_at: float | None = None
+    _finished_at: float | None = None
 
     def __post_init__(self) -> None:
         self.last_heard = self.clock.now()
@@ -109,6 +110,7 @@ class RunWatch:
 
     def on_finished(self, body: dict[str, Any]) -> None:
         self.finished = body
+        self._finished_at = self.clock.now()
 
     def on_lost(self, label: str, pid: int | str) -> None:
         """A role's liveliness token disappeared."""
@@ -132,9 +134,17 @@ class RunWatch:
         ``env_exit`` is its exit status (None while it runs)."""
         now = self.clock.now()
         if self.finished is not None:
-            if not env_local or env_exit is not None or \
-                    self.records >= int(self.finished.get("episodes", 0)):
+            want = int(self.finished.get("episodes", 0))
+            if self.records >= want:
                 return Verdict(True)
+            # Results still on their way; never a success with results missing.
+            waited = now - (self._finished_at if self._finished_at is not None else now)
+            if waited >= self.settle_s:
+                return Verdict(False, f"the environment finished {want} episodes but only "
+                                      f"{self.records} results reached up within "
+                                      f"{self.settle_s:g} s of its end: results were lost on "
+                                      "the way (nothing is reported rather than a part); "
+                                      "run again")
             bad = [c for c in exits if c.role == "env" and c.code != 0]
         else:
             bad = list(exits)

@@ -25,7 +25,13 @@ import zenoh
 from agentcomm.protocol.framing import is_frame, pack_frame, unpack_frame
 from agentcomm.transport.bridge import Bridge
 from agentcomm.transport.keys import Keys
-from agentcomm.transport.session import Endpoints, NetError, block_publisher, open_session
+from agentcomm.transport.session import (
+    Endpoints,
+    NetError,
+    block_publisher,
+    open_session,
+    put_control,
+)
 from agentcomm.wire import RejectKind, WireError
 
 DEFAULT_TIMEOUT = 30.0
@@ -228,6 +234,11 @@ class Runtime:
 
     def _put_now(self, key: str, payload: bytes) -> None:
         if self.session is None:
+            return
+        if "/ctl/" in key:
+            # Control messages are few: no declared publisher, hence no writer-side filtering
+            # (agentcomm.transport.session.put_control says why).
+            put_control(self.session, key, payload)
             return
         pub = self._publishers.get(key)
         if pub is None:

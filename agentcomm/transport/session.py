@@ -148,3 +148,14 @@ def free_port(host: str = "127.0.0.1") -> int:
 def block_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
     return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
                                      express=EXPRESS)
+
+
+def put_control(session: zenoh.Session, key: str, payload: bytes) -> None:
+    """Publish one control message (``ctl/*``) without a declared publisher (BLOCK, express).
+
+    A declared publisher does writer-side filtering in Zenoh 1.x (its matching status starts
+    unknown and is learnt from the router).  Measured under load (`up --sweep stale`, 11
+    episodes ending together, two CPU hogs on 2 cores): the one frame of ``ctl/result`` sent
+    on a freshly declared publisher never reached `up` in 3 of 24 runs, every result lost;
+    with ``session.put`` none of 12.  Control messages are few, so the cost is nil."""
+    session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK, express=EXPRESS)

@@ -185,7 +185,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def wait_port(port: int, seconds: float = 15.0) -> None:
+def wait_port(port: int, seconds: float = 60.0) -> None:
     import socket
     deadline = time.monotonic() + seconds
     while time.monotonic() < deadline:

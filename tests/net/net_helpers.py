@@ -51,6 +51,25 @@ def role_processes(tag: str | None = None) -> list[tuple[int, str]]:
     return out
 
 
+def client_session(endpoint: str, proc: subprocess.Popen | None = None,
+                   seconds: float = 90.0):
+    """A Zenoh client session on ``endpoint`` (the router of an ``up`` started by the test),
+    retried until it opens: a loaded host can take many seconds to start the router.  The
+    bound is generous (only reached when the router never comes); a ``proc`` that exits ends
+    the wait at once."""
+    import time
+
+    from agentcomm.transport.session import NetError, endpoints, open_session
+    deadline = time.monotonic() + seconds
+    while True:
+        try:
+            return open_session(endpoints(None, [endpoint], mode="client"))
+        except NetError:
+            if time.monotonic() > deadline or (proc is not None and proc.poll() is not None):
+                raise
+            time.sleep(0.2)
+
+
 def agentcomm_up(*args: str, timeout: float = 240.0, check: bool = True):
     """``agentcomm up ARGS --json`` as a subprocess; returns (returncode, document or None,
     stderr)."""

@@ -56,8 +56,9 @@ class Run:
         progress reports, heard over Zenoh); returns the role pids."""
         import threading
 
+        from net_helpers import client_session
+
         from agentcomm.transport.keys import Keys
-        from agentcomm.transport.session import endpoints, open_session
         from agentcomm.wire import decode_control
 
         running = threading.Event()
@@ -67,7 +68,7 @@ class Run:
             if body.get("done", 0) >= 1 and body.get("inflight"):
                 running.set()
 
-        session = open_session(endpoints(None, [self.endpoint], mode="client"))
+        session = client_session(self.endpoint, self.proc)
         try:
             sub = session.declare_subscriber(Keys(self.run).ctl("progress"), seen)
             ok = running.wait(60)
@@ -91,14 +92,16 @@ def test_killing_a_role_stops_up(victim: str, no_orphans) -> None:
         pid = kids[victim]
         killed = time.monotonic()
         os.kill(pid, signal.SIGKILL)
-        _, err = up.communicate(timeout=15)
+        _, err = up.communicate(timeout=60)
         elapsed = time.monotonic() - killed
     finally:
         if up.poll() is None:
             up.kill()
             up.communicate()
     assert up.returncode not in (0, None)
-    assert elapsed < 10, f"up took {elapsed:.1f} s to notice"
+    # A bound against hangs, not a speed figure (idle: 1-3 s): the environment's account, up
+    # to ACCOUNT_S, then stopping the others (3 s grace), on a host loaded many times over.
+    assert elapsed < 30, f"up took {elapsed:.1f} s to notice"
     text = " ".join(err.split())
     assert victim in text and f"pid {pid}" in text, text
     assert re.search(r"episode \d+ at step \d+", text), text
@@ -110,7 +113,7 @@ def test_ctrl_c_stops_everything(no_orphans) -> None:
     try:
         run.wait_running()
         up.send_signal(signal.SIGINT)
-        _, err = up.communicate(timeout=15)
+        _, err = up.communicate(timeout=60)
     finally:
         if up.poll() is None:
             up.kill()
@@ -137,7 +140,7 @@ def test_killing_up_itself_leaves_no_process(no_orphans) -> None:
     try:
         kids = run.wait_running()
         up.kill()
-        up.communicate(timeout=10)
+        up.communicate(timeout=60)
         deadline = time.monotonic() + 5
         while time.monotonic() < deadline and any(
                 Path(f"/proc/{pid}").exists() and
