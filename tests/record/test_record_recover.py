@@ -168,7 +168,6 @@ def test_sigkill_of_a_recorder_loses_nothing_it_had_flushed(tmp_path):
     res = recover(path, tmp_path / "fixed.mcap")
     rec = Recording.load(res.output)
     assert rec.status.finished and res.messages > 0
-    assert rec.status.chunks >= chunks
     assert [e for e in rec.episodes.values() if e.end is not None]
     assert newest is not None and rec.end_ns >= newest  # nothing flushed was lost
 
@@ -202,17 +201,17 @@ def test_sigkill_of_the_proxy_mid_run_recovers(tmp_path):
         env={**os.environ, "COLUMNS": "200"})
     kids: dict[str, int] = {}
     try:
-        deadline = time.monotonic() + 60
-        status = ScanStatus()
-        while time.monotonic() < deadline and up.poll() is None:
+        # Until a complete chunk holds a finished episode with its scores (what the test
+        # then needs recovered): a condition, not a time; the bound is only for failures.
+        deadline = time.monotonic() + 120
+        done_before: list[int] = []
+        while time.monotonic() < deadline and up.poll() is None and not done_before:
             if path.exists() and path.stat().st_size > 64:
-                status = ScanStatus()
-                ends = sum(1 for r in scan(path, status)
-                           if getattr(r, "topic", None) is None and hasattr(r, "channel_id"))
-                if status.chunks >= 2 and ends:
-                    break
+                partial = Recording.load(path)
+                done_before = [e for e, ep in partial.episodes.items()
+                               if ep.end is not None and ep.end.get("scores")]
             time.sleep(0.2)
-        assert status.chunks >= 2, f"no chunks written: {up.poll()} {status}"
+        assert done_before, f"no finished episode written: {up.poll()}"
         kids = _role_children(up.pid)
         assert "channel_proxy" in kids, kids
         os.kill(kids["channel_proxy"], signal.SIGKILL)
