@@ -26,6 +26,14 @@ SETTINGS = {
     "bandwidth+stale+async": ChannelSettings(bandwidth=0.5, stale_steps=2, async_steps=2),
     # Reordered copies under stale memory: an older copy refreshes a newer memory.
     "stale+reordering": ChannelSettings(stale_steps=2, async_steps=3, loss=0.3),
+    # Channel models of docs/channel-models.md that act per copy: bit errors on the wire
+    # message (payload flips decoded, header flips dropped), per-message conflict, jitter.
+    "ber+message-conflict+stale": ChannelSettings(ber=2e-4, conflict=0.3,
+                                                  conflict_mode="message", stale_steps=2),
+    "jitter+loss": ChannelSettings(latency_ms=80.0, jitter_ms=40.0, loss=0.2),
+    "duplicates+reorder": ChannelSettings(duplicate=0.3, reorder=0.2, latency_ms=80.0,
+                                          async_steps=2),
+    "rate-limited queue": ChannelSettings(rate_bps=20000.0, queue_bytes=3000, stale_steps=1),
     "everything": ChannelSettings(latency_ms=40.0, loss=0.2, bandwidth=0.5, async_steps=1,
                                   stale_steps=2, conflict=0.1),
 }
@@ -86,7 +94,9 @@ def _realtime(spec: EpisodeSpec, sent: list[list[bytes]]) -> tuple[dict, Realtim
         dm = decode_data(msg)
         h = dm.header
         old = inbox.setdefault(receiver, {}).get(h.sender)
-        if old is None or h.stamp > old[0]:  # stamps stay far below the 16-bit wrap here
+        # As RealtimeReceiver: the newest stamp, then the lowest copy index (stamps stay far
+        # below the 16-bit wrap here).
+        if old is None or (h.stamp, -h.copy) > (old[0], -old[1]):
             inbox[receiver][h.sender] = (h.stamp, h.copy, dm.values.tolist())
 
     ch = RealtimeChannel(spec, clock, send, lambda t, tx, topo: None,

@@ -15,7 +15,7 @@ bandwidth, budget, delays; ``release``: D5 and D6 when a copy reaches its receiv
   a copy that is late then leaves its receiver without that sender's copy for the step;
 * :class:`RealtimeReceiver`: an agent acts at its deadline (``DEADLINE`` of the step period
   after its observation) with what has arrived since its previous action: per sender, the
-  copy with the newest stamp.
+  copy with the newest stamp (then the lowest copy index, as the channel orders copies).
 
 Timers come from a :class:`~agentcomm.protocol.clock.Timers`: asyncio's loop in the processes
 (agentcomm.roles.realtime), a :class:`~agentcomm.protocol.clock.VirtualClock` in the tests,
@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from agentcomm.channel import Transmission, rules
+from agentcomm.channel import Transmission
 from agentcomm.core import Inbox, PolicyInput, Topology
 from agentcomm.protocol.clock import TimerHandle, Timers
 from agentcomm.protocol.lockstep import EpisodeSpec, ProtocolError, ProxyEpisode
@@ -110,22 +110,31 @@ class RealtimeChannel:
         t, tx, values = self.base.transmit_step()
         self.on_transmit(t, tx, self.topo)
         self.t_now, self.t_now_at = t, self.timers.now()
-        for li, c in np.argwhere(tx.reason[0] == rules.IN_FLIGHT):
-            v = values.get((int(li), int(c)))
-            if v is None:
-                continue
-            hold = self.hold(t, int(tx.arrival[0, li, c]))
-            self.landing.setdefault(self.landing_step(t, hold), set()).add(int(li))
-            self.timers_set.add(self.timers.call_later(hold, self._release, int(li), t, int(c),
-                                                       v))
-            self.holds.append(hold)
+        # Every instance the network carries: the copy, and its duplicate where the channel
+        # made one (channel/delay.py: its own loss and delay).
+        for arrival in (a[:, t] for a in self._arrivals()):
+            for li, c in np.argwhere(arrival >= 0):
+                v = values.get((int(li), int(c)))
+                if v is None:
+                    continue
+                hold = self.hold(t, int(arrival[li, c]))
+                self.landing.setdefault(self.landing_step(t, hold), set()).add(int(li))
+                self.timers_set.add(self.timers.call_later(hold, self._release, int(li), t,
+                                                           int(c), v))
+                self.holds.append(hold)
         for h in self.channel.stale_repeats(0, t, self.landing.pop(t, set())):
             self._send(h.link, h.send_step, h.copy, h.content)
         if t + 1 >= self.n_steps:
-            arrivals = self.channel.arrival[0]  # (L, T, C): the longest hold ends the episode
-            longest = max((self.hold(s, int(a)) for s in range(self.n_steps)
-                           for a in arrivals[:, s].reshape(-1) if a >= 0), default=0.0)
+            # The longest hold ends the episode (duplicates included).
+            holds = [self.hold(s, int(a)) for arrivals in self._arrivals()
+                     for s in range(self.n_steps) for a in arrivals[:, s].reshape(-1) if a >= 0]
+            longest = max(holds, default=0.0)
             self.timers_set.add(self.timers.call_later(longest + 0.01, self._finish))
+
+    def _arrivals(self) -> list[np.ndarray]:
+        """(L, T, C) delivery steps of every instance: copies, and duplicates if any."""
+        ch = self.channel
+        return [ch.arrival[0]] + ([ch.dup_arrival[0]] if ch.dup_arrival is not None else [])
 
     def _release(self, li: int, send_step: int, c: int, values: np.ndarray) -> None:
         if self.finished:
@@ -184,7 +193,9 @@ class RealtimeReceiver:
             raise ProtocolError(f"agent {self.agent}: DATA from {header.sender}",
                                 RejectKind.SPOOFED_SENDER)
         old = self.newest.get(j)
-        if old is None or serial_newer(header.stamp, old[0].stamp):
+        # The newest stamp, then the lowest copy index (the channel's own order, SPEC §3).
+        if old is None or serial_newer(header.stamp, old[0].stamp) or (
+                header.stamp == old[0].stamp and header.copy < old[0].copy):
             self.newest[j] = (header, values)
 
     def on_end(self, t: int, body: dict) -> None:
