@@ -122,9 +122,11 @@ def node_of_role(role: str, ident: str) -> int:
     return PROXY  # the proxy (and the supervisor, which publishes nothing of the protocol)
 
 
-def rejection_report(role: str, ident: str, pid: int, ledger: RejectLedger) -> bytes:
-    """The ``ctl/rejected/<role>/<id>`` message: a role's rejection counts by kind."""
-    body = {"role": role, "id": ident, "pid": pid, **ledger.report()}
+def rejection_report(role: str, ident: str, pid: int, ledger: RejectLedger,
+                     final: bool = False) -> bytes:
+    """The ``ctl/rejected/<role>/<id>`` message: a role's rejection counts by kind;
+    ``final`` marks the last one, sent as the role exits (nothing is counted after it)."""
+    body = {"role": role, "id": ident, "pid": pid, "final": final, **ledger.report()}
     return encode_control(Kind.CONTROL, sender=node_of_role(role, ident), receiver=0xFFFF,
                           stamp=0, episode=0, body=body)
 

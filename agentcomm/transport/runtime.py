@@ -148,7 +148,8 @@ class Runtime:
             t.cancel()
         if self.rejections.total and self.session is not None:
             with contextlib.suppress(Exception):  # the final counts, best effort
-                self.publish_rejections()
+                self.publish_rejections(final=True)
+                self.flush()  # now: the session closes before the loop would run it
         for d in reversed(self._declared):
             with contextlib.suppress(Exception):  # already gone with the session
                 d.undeclare()
@@ -283,13 +284,13 @@ class Runtime:
         from agentcomm.protocol.hostile import kind_of
         self.reject(f"{context}: {type(exc).__name__}: {exc}", kind_of(exc))
 
-    def publish_rejections(self) -> None:
+    def publish_rejections(self, final: bool = False) -> None:
         """Publish the rejection counts by kind on ``ctl/rejected/<role>/<id>`` (the proxy
-        hands them to its recorder)."""
+        hands them to its recorder); ``final``: the last report, as the role exits."""
         from agentcomm.protocol.hostile import rejection_report
         c = self.config
         self.put(self.keys.ctl(f"rejected/{c.role}/{c.ident}"),
-                 rejection_report(c.role, c.ident, os.getpid(), self.rejections))
+                 rejection_report(c.role, c.ident, os.getpid(), self.rejections, final))
 
     async def _report_rejections(self) -> None:
         while True:

@@ -123,14 +123,19 @@ class Attack:
         while not self.stop.wait(0.002):
             self._put(self.fuzzer.rng.choice(keys))
 
-    def wait_reports(self, who: set[str], timeout: float = 60.0) -> None:
+    def wait_reports(self, who: set[str], final: bool = False, timeout: float = 60.0) -> None:
         """Wait until every role in ``who`` has published its rejection counts (proof that it
-        is up and counting); a generous bound, only reached when something is wrong."""
+        is up and counting), or with ``final`` its last ones (sent as it exits); a generous
+        bound, only reached when something is wrong."""
+        def missing() -> list[str]:
+            return sorted(w for w in who if w not in self.reports
+                          or (final and not self.reports[w].get("final")))
+
         deadline = time.monotonic() + timeout
-        while not who <= set(self.reports):
+        while missing():
             if time.monotonic() > deadline:
-                raise AssertionError(f"no rejection report from {sorted(who - set(self.reports))}"
-                                     f" within {timeout:g} s (got {sorted(self.reports)})")
+                raise AssertionError(f"no {'final ' if final else ''}rejection report from "
+                                     f"{missing()} within {timeout:g} s")
             time.sleep(0.05)
 
     def close(self) -> None:
@@ -168,7 +173,7 @@ def test_every_role_survives_hostile_input_and_results_are_unchanged(procs, tmp_
         out, _ = env.communicate(timeout=150)
         for name in ROLES[:-1]:  # they exit on the environment's stop, final counts sent
             procs.procs[name].wait(timeout=30)
-        attack.wait_reports(REPORTERS)
+        attack.wait_reports(REPORTERS, final=True)
     finally:
         attack.close()
     assert env.returncode == 0, procs.logs()
@@ -237,7 +242,7 @@ def test_realtime_roles_survive_hostile_input(procs) -> None:
         out, _ = env.communicate(timeout=150)
         for name in ROLES[:-1]:
             procs.procs[name].wait(timeout=30)
-        attack.wait_reports(REPORTERS)
+        attack.wait_reports(REPORTERS, final=True)
     finally:
         attack.close()
     assert env.returncode == 0, procs.logs()
