@@ -104,7 +104,7 @@ def test_a_policy_on_env_observations_scores_the_same_in_env_bench_and_up(task):
     bench = [r.performance for r in run_bench(settings).episodes if r.condition != "clean"]
     lockstep = [run_episode_in_memory(EpisodeSpec(
         episode=i, seed=s, task=task, n_agents=4, method="resilient",
-        settings=ChannelSettings(**IMPAIRED).to_dict(),
+        settings=ChannelSettings(**IMPAIRED),
         policy="fixture_policies:TowardOrStay"))[0]["performance"]
         for i, s in enumerate(SEEDS)]
     assert played == bench == lockstep
@@ -130,7 +130,7 @@ def test_an_age_aware_policy_runs_the_same_in_bench_and_up():
     a = run_batch(make_task("nav"), make_method("full"), [ch] * 3, np.array(SEEDS),
                   policy=StaleAware()).scores["performance"]
     b = [run_episode_in_memory(EpisodeSpec(
-        episode=i, seed=s, task="nav", n_agents=4, method="full", settings=ch.to_dict(),
+        episode=i, seed=s, task="nav", n_agents=4, method="full", settings=ch,
         policy="fixture_policies:StaleAware"))[0]["performance"] for i, s in enumerate(SEEDS)]
     assert list(a) == b
     assert list(a) != list(run_batch(make_task("nav"), make_method("full"), [ch] * 3,

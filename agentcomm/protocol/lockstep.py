@@ -131,7 +131,8 @@ class EpisodeSpec:
         spec = EpisodeSpec.from_body(body)
         spec.task_obj(), spec.method_obj()  # validate
         if not isinstance(spec.policy, str):  # built by the agents only (their hosts have it)
-            raise WireError(f"episode start names policy {spec.policy!r}, not a string")
+            raise WireError(f"episode start names policy {spec.policy!r}, not a string",
+                            RejectKind.BAD_BODY)
         return spec
 
     @property
