@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import pytest
+
 from agentcomm.bench.conditions import BenchSettings
 from agentcomm.protocol.admission import PlanGate
 from agentcomm.protocol.plan import plan_episodes
@@ -32,7 +34,7 @@ def test_only_planned_specs_are_admitted() -> None:
     spec = planned[1].spec
     # Another seed, another loss, another method: not in the plan.
     for forged in (replace(spec, seed=spec.seed + 1),
-                   replace(spec, settings={**spec.settings, "loss": 1.0}),
+                   replace(spec, settings=replace(spec.settings, loss=1.0)),
                    replace(spec, method="full")):
         assert "not in the published plan" in gate.problem(forged)
     # A retry of a failed attempt runs under episode + k x total.
@@ -57,11 +59,17 @@ def test_network_text_is_printable() -> None:
 
 
 def test_rejections_of_issue_10_have_their_own_kinds() -> None:
-    from agentcomm.protocol.hostile import classify
-    assert classify("k: bad tag: not signed by env (forged or altered message on ctl/start)") \
-        == "bad_tag"
-    assert classify("k: unauthenticated message (wire version 1, no tag)") == "bad_tag"
-    assert classify("k: start of episode 3 is not in the published plan (forged, ...)") \
-        == "not_planned"
-    assert classify("k: liveliness token that no role announced in its hello went away") \
-        == "fake_token"
+    """A forged message is refused with the kind its error carries (never read from the
+    text), and the kinds keep the names under which their counts are published."""
+    from test_auth import keys, stop
+
+    from agentcomm.protocol.auth import AuthError
+    from agentcomm.wire import RejectKind
+    msg = bytearray(stop())
+    msg[2] = 2  # claims to be authenticated, with a trailer of garbage
+    forged = bytes(msg) + bytes((1,)) + b"\xff\xff" + bytes(16)
+    with pytest.raises(AuthError) as err:
+        keys("proxy").open("agentcomm/r/ctl/stop", "ctl/stop", forged)
+    assert err.value.kind is RejectKind.BAD_TAG
+    assert (RejectKind.BAD_TAG.value, RejectKind.NOT_PLANNED.value,
+            RejectKind.FAKE_TOKEN.value) == ("bad_tag", "not_planned", "fake_token")

@@ -15,7 +15,9 @@ from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-err = Console(stderr=True, width=None if sys.stderr.isatty() else 120)
+# soft_wrap: a message is one physical line, so a log file or a pipe holds an error as one line
+# that grep finds whole (a terminal still wraps it for the eye).
+err = Console(stderr=True, soft_wrap=True, width=None if sys.stderr.isatty() else 120)
 # Piped output gets a wide console, so tables are not cut to 80 columns in logs and CI.
 out = Console(width=None if sys.stdout.isatty() else 160)
 

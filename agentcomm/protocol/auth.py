@@ -41,6 +41,7 @@ from agentcomm.wire import (
     TAG_ENTRY,
     TAG_SIZE,
     Header,
+    RejectKind,
     WireError,
     split_trailer,
 )
@@ -53,7 +54,11 @@ _U16 = struct.Struct("!H")
 
 
 class AuthError(WireError):
-    """A message whose tag is missing, wrong, or from a role that may not publish there."""
+    """A message whose tag is missing, wrong, or from a role that may not publish there
+    (rejection kind ``bad_tag`` unless told otherwise)."""
+
+    def __init__(self, message: str, kind: RejectKind = RejectKind.BAD_TAG) -> None:
+        super().__init__(message, kind)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -56,6 +56,7 @@ from agentcomm.wire import (
     Encoding,
     Header,
     Kind,
+    RejectKind,
     WireError,
     decode_control,
     encode_data,
@@ -68,7 +69,12 @@ ENCODING_OF_BITS = {32: Encoding.F32, 4: Encoding.Q4}
 
 
 class ProtocolError(RuntimeError):
-    """A message that does not fit the protocol state (wrong step, unknown link, ...)."""
+    """A message that does not fit the protocol state (wrong step, unknown link, ...);
+    ``kind`` says what kind of rejection it is (the roles count them by kind)."""
+
+    def __init__(self, message: str, kind: RejectKind = RejectKind.OTHER) -> None:
+        super().__init__(message)
+        self.kind = kind
 
 
 @dataclass(frozen=True)
@@ -80,7 +86,7 @@ class EpisodeSpec:
     task: str
     n_agents: int
     method: str
-    settings: dict[str, Any]
+    settings: ChannelSettings
     task_params: dict[str, Any] = field(default_factory=dict)
     method_params: dict[str, Any] = field(default_factory=dict)
     truth: bool = False          # publish per-step ground truth (for a recorder)
@@ -93,10 +99,16 @@ class EpisodeSpec:
 
     @staticmethod
     def from_body(body: dict[str, Any]) -> EpisodeSpec:
+        """The spec of a start message body (``to_body``'s inverse).  Raises WireError, or
+        SettingsError (a ValueError) for channel settings that cannot be built."""
+        settings = body.get("settings")
+        if not isinstance(settings, dict):
+            raise WireError(f"bad episode start body: settings is {type(settings).__name__}, "
+                            "expected a map", RejectKind.BAD_BODY)
         try:
-            return EpisodeSpec(**body)
+            return EpisodeSpec(**{**body, "settings": ChannelSettings.from_dict(settings)})
         except TypeError as exc:
-            raise WireError(f"bad episode start body: {exc}") from None
+            raise WireError(f"bad episode start body: {exc}", RejectKind.BAD_BODY) from None
 
     @staticmethod
     def ended_episode(payload: bytes) -> int:
@@ -104,7 +116,8 @@ class EpisodeSpec:
         Raises WireError."""
         header, _ = decode_control(payload)
         if header.sender != ENVIRONMENT:
-            raise WireError(f"episode end from node {header.sender}, not from the environment")
+            raise WireError(f"episode end from node {header.sender}, not from the environment",
+                            RejectKind.SPOOFED_SENDER)
         return header.episode
 
     @staticmethod
@@ -113,11 +126,13 @@ class EpisodeSpec:
         channel that can be built.  Raises WireError, ValueError, TypeError or KeyError."""
         header, body = decode_control(payload)
         if header.sender != ENVIRONMENT:
-            raise WireError(f"start from node {header.sender}, not from the environment")
+            raise WireError(f"start from node {header.sender}, not from the environment",
+                            RejectKind.SPOOFED_SENDER)
         spec = EpisodeSpec.from_body(body)
-        spec.task_obj(), spec.method_obj(), spec.channel_settings  # noqa: B018 - validate
+        spec.task_obj(), spec.method_obj()  # validate
         if not isinstance(spec.policy, str):  # built by the agents only (their hosts have it)
-            raise WireError(f"episode start names policy {spec.policy!r}, not a string")
+            raise WireError(f"episode start names policy {spec.policy!r}, not a string",
+                            RejectKind.BAD_BODY)
         return spec
 
     @property
@@ -128,7 +143,7 @@ class EpisodeSpec:
 
     @property
     def channel_settings(self) -> ChannelSettings:
-        return ChannelSettings.from_dict(self.settings)
+        return self.settings
 
     def task_obj(self) -> Task:
         return _task(self.task, self.n_agents, json.dumps(self.task_params, sort_keys=True))
@@ -219,9 +234,10 @@ class EnvEpisode:
         """Take one agent's action; True once every agent has acted at step ``t``."""
         if t != self.t:
             raise ProtocolError(f"action of agent {agent} for step {t} while the environment "
-                                f"is at step {self.t} (episode {self.spec.episode})")
+                                f"is at step {self.t} (episode {self.spec.episode})",
+                                RejectKind.WRONG_STEP)
         if not 0 <= agent < self.task.n_agents:
-            raise ProtocolError(f"action from unknown agent {agent}")
+            raise ProtocolError(f"action from unknown agent {agent}", RejectKind.SPOOFED_SENDER)
         self.actions[agent] = action
         return len(self.actions) == self.task.n_agents
 
@@ -316,7 +332,7 @@ def encoding_of(bits: int) -> Encoding:
         return ENCODING_OF_BITS[bits]
     except KeyError:
         raise ProtocolError(f"a method sent {bits} bits per element; the wire carries 32 (F32) "
-                            "or 4 (Q4)") from None
+                            "or 4 (Q4)", RejectKind.BAD_KIND) from None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -362,27 +378,61 @@ class ProxyEpisode:
     def on_data(self, header: Header, values: np.ndarray) -> None:
         if header.sender not in self.pending:
             raise ProtocolError(f"DATA from node {header.sender}, which sends nothing in "
-                                f"episode {self.spec.episode}")
+                                f"episode {self.spec.episode}", RejectKind.SPOOFED_SENDER)
         if (header.sender, header.receiver) not in self.link_of:
-            raise ProtocolError(f"DATA on unknown link {header.sender}->{header.receiver}")
+            raise ProtocolError(f"DATA on unknown link {header.sender}->{header.receiver}",
+                                RejectKind.SPOOFED_SENDER)
         if header.copy >= self.copies:
-            raise ProtocolError(f"DATA copy {header.copy} but the method sends {self.copies}")
+            raise ProtocolError(f"DATA copy {header.copy} but the method sends {self.copies}",
+                                RejectKind.BAD_BODY)
         if header.sender in self.ended:
             raise ProtocolError(f"DATA from node {header.sender} after its END_OF_STEP "
-                                f"of step {self.t}")
+                                f"of step {self.t}", RejectKind.REPLAY)
         self.pending[header.sender].append((header, values))
 
     def on_end(self, sender: int, t: int) -> StepResult | None:
         """A sender ended step ``t``; once all have, run the channel for the step."""
+        return self._step() if self.end_of_step(sender, t) else None
+
+    def end_of_step(self, sender: int, t: int) -> bool:
+        """Count ``sender``'s END_OF_STEP of step ``t``: True once every sender has ended it
+        (then :meth:`transmit_step` takes the step)."""
         if t != self.t:
             raise ProtocolError(f"END_OF_STEP of node {sender} for step {t} while the proxy "
-                                f"is at step {self.t} (episode {self.spec.episode})")
+                                f"is at step {self.t} (episode {self.spec.episode})",
+                                RejectKind.WRONG_STEP)
         if sender not in self.pending:
-            raise ProtocolError(f"END_OF_STEP from node {sender}, not a sender here")
+            raise ProtocolError(f"END_OF_STEP from node {sender}, not a sender here",
+                                RejectKind.SPOOFED_SENDER)
         self.ended.add(sender)
-        if len(self.ended) < len(self.senders):
-            return None
-        return self._step()
+        return len(self.ended) >= len(self.senders)
+
+    def transmit_step(self) -> tuple[int, Transmission, dict[tuple[int, int], np.ndarray]]:
+        """The channel's decisions for the step every sender has ended (``transmit``), and
+        the vector of every copy sent, by (link, copy); collection moves to the next step."""
+        t = self.t
+        out = self.outgoing()
+        tx = self.channel.transmit(t, out)
+        self.bits[:, t, :] = tx.bits[0]
+        self.sent_slots += int(out.sent.any(axis=-1).sum()) if out.sent.size else 0
+        values = {(self.link_of[(h.sender, h.receiver)], h.copy): v
+                  for datas in self.pending.values() for h, v in datas}
+        for s in self.senders:
+            self.pending[s] = []
+        self.ended = set()
+        self.t += 1
+        return t, tx, values
+
+    def data_message(self, li: int, send_step: int, copy: int, content: np.ndarray) -> bytes:
+        """The DATA message handing ``content`` of a copy on link ``li`` to its receiver (the
+        link's next sequence number)."""
+        s, r, _ = self.topo.links[li]
+        msg = encode_data(sender=s, receiver=r, stamp=send_step % _U16,
+                          seq=int(self.rx_seq[li]) % _U16, copy=copy, episode=self.spec.episode,
+                          values=content, encoding=encoding_of(int(self.bits[li, send_step,
+                                                                             copy])))
+        self.rx_seq[li] += 1
+        return msg
 
     def outgoing(self) -> Outgoing:
         m, c, d = self.topo.n_messages, self.copies, self.dim
@@ -403,12 +453,8 @@ class ProxyEpisode:
         return Outgoing(content, sent, n, bits)
 
     def _step(self) -> StepResult:
-        t = self.t
-        out = self.outgoing()
-        tx = self.channel.transmit(t, out)
+        t, tx, _ = self.transmit_step()
         d = self.channel.deliver(t)
-        self.bits[:, t, :] = tx.bits[0]
-        self.sent_slots += int(out.sent.any(axis=-1).sum()) if out.sent.size else 0
         messages: list[tuple[int, bytes]] = []
         ep = self.spec.episode
         stale: dict[int, list[int]] = {r: [] for r in self.receivers}
@@ -416,21 +462,13 @@ class ProxyEpisode:
         for li in np.flatnonzero(d.present[0]):
             s, r, _ = self.topo.links[li]
             sc, c, kept = int(d.send_step[0, li]), int(d.copy[0, li]), int(d.kept[0, li])
-            encoding = encoding_of(int(self.bits[li, sc, c]))
-            messages.append((r, encode_data(sender=s, receiver=r, stamp=sc % _U16,
-                                            seq=int(self.rx_seq[li]) % _U16, copy=c, episode=ep,
-                                            values=d.content[0, li, :kept], encoding=encoding)))
-            self.rx_seq[li] += 1
+            messages.append((r, self.data_message(int(li), sc, c, d.content[0, li, :kept])))
             count[r] += 1
             if d.stale[0, li]:
                 stale[r].append(s)
         for r in self.receivers:
             messages.append((r, _control(Kind.END_OF_STEP, PROXY, r, t, ep,
                                          {"t": t, "n": count[r], "stale": stale[r]})))
-        for s in self.senders:
-            self.pending[s] = []
-        self.ended = set()
-        self.t += 1
         return StepResult(t, tx, d, messages)
 
     def load(self) -> dict[str, Any]:
@@ -472,22 +510,25 @@ class ReceiverEpisode:
 
     def on_obs(self, t: int, obs: np.ndarray) -> np.ndarray | None:
         if t != self.t:
-            raise ProtocolError(f"agent {self.agent}: observation for step {t} at step {self.t}")
+            raise ProtocolError(f"agent {self.agent}: observation for step {t} at step {self.t}",
+                                RejectKind.WRONG_STEP)
         self.obs[t] = obs
         return self._try_act()
 
     def on_data(self, header: Header, values: np.ndarray) -> None:
         if header.sender not in self.slot_of:
             raise ProtocolError(f"agent {self.agent}: DATA from {header.sender}, not one of its "
-                                "senders")
+                                "senders", RejectKind.SPOOFED_SENDER)
         self.rx.append((header, values))
 
     def on_end(self, t: int, body: dict) -> np.ndarray | None:
         if t != self.t:
-            raise ProtocolError(f"agent {self.agent}: END_OF_STEP for step {t} at step {self.t}")
+            raise ProtocolError(f"agent {self.agent}: END_OF_STEP for step {t} at step {self.t}",
+                                RejectKind.WRONG_STEP)
         if body.get("n") != len(self.rx):
             raise ProtocolError(f"agent {self.agent}: END_OF_STEP of step {t} announces "
-                                f"{body.get('n')} deliveries, {len(self.rx)} arrived")
+                                f"{body.get('n')} deliveries, {len(self.rx)} arrived",
+                                RejectKind.LENGTH)
         self.ended[t] = body
         return self._try_act()
 
@@ -582,7 +623,7 @@ def obs_body(body: dict) -> tuple[int, np.ndarray, np.ndarray | None]:
     """(t, observation, sources or None) of an ``obs/<agent>`` body."""
     t = body.get("t")
     if type(t) is not int:
-        raise WireError(f"observation body has no integer step t ({t!r})")
+        raise WireError(f"observation body has no integer step t ({t!r})", RejectKind.BAD_BODY)
     obs = unpack_array(body["obs"]) if "obs" in body else None
     if body.get("src_is_obs"):
         src = obs[None]

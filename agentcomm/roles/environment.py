@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import os
 import secrets
 import time
@@ -34,7 +35,15 @@ from agentcomm.protocol.plan import merge_claims, needs_coordinator, plan_episod
 from agentcomm.protocol.text import printable
 from agentcomm.roles.faults import ProxyLost, ProxyRestart
 from agentcomm.transport.runtime import RoleConfig, RoleFailure, Runtime, log
-from agentcomm.wire import BROADCAST, ENVIRONMENT, Header, Kind, WireError, decode_control
+from agentcomm.wire import (
+    BROADCAST,
+    ENVIRONMENT,
+    Header,
+    Kind,
+    RejectKind,
+    WireError,
+    decode_control,
+)
 
 HEARTBEAT_S = 0.25
 #: What a load report must carry (agentcomm.protocol.lockstep.ProxyEpisode.load).
@@ -79,7 +88,8 @@ class Environment:
         parsed = self.keys.parse_alive(key)
         if parsed is None:
             if not deleted:
-                self.rt.reject(f"{key}: liveliness token of no role (ignored)")
+                self.rt.reject(f"{key}: liveliness token of no role (ignored)",
+                               RejectKind.FAKE_TOKEN)
             return
         role, ident, pid, token = parsed
         who = (role, ident)
@@ -93,7 +103,7 @@ class Environment:
         self.present.discard(parsed)
         if self.bound.get(who) != (pid, token):
             self.rt.reject(f"{key}: liveliness token that no role announced in its hello went "
-                           "away (ignored)")
+                           "away (ignored)", RejectKind.FAKE_TOKEN)
             return
         self.rt._tasks.append(self.rt.loop.create_task(self._confirm_gone(who, pid, token)))
 
@@ -128,7 +138,8 @@ class Environment:
     async def _confirm_gone(self, who: tuple[str, str], pid: int, token: str) -> None:
         if await self.rt.confirm_alive(*who, token, CONFIRM_S):
             self.rt.reject(f"liveliness token of {who[0]} {who[1]} (pid {pid}) withdrawn while "
-                           "the role still answers its hello: forged withdrawal, ignored")
+                           "the role still answers its hello: forged withdrawal, ignored",
+                           RejectKind.FAKE_TOKEN)
             return
         if self.bound.get(who) != (pid, token):
             return  # rebound meanwhile (a new process of the role)
@@ -156,9 +167,10 @@ class Environment:
         if needs_coordinator(self.settings):
             need.add(("coordinator", "coordinator"))
         self.required = need
-        deadline = time.monotonic() + self.rt.config.options.get("start_timeout", self.timeout)
+        loop = asyncio.get_running_loop()  # its clock: virtual in tests
+        deadline = loop.time() + self.rt.config.options.get("start_timeout", self.timeout)
         while not need <= set(self.alive):
-            left = deadline - time.monotonic()
+            left = deadline - loop.time()
             if left <= 0:
                 missing = sorted(need - set(self.alive))
                 unheard = {(r, i) for r, i, _, _ in self.present} - set(self.bound)
@@ -208,19 +220,21 @@ class Environment:
             header, body = decode_control(payload)
             ep = self.inflight.get(header.episode)
             if ep is None:
-                raise ProtocolError(f"action for episode {header.episode}, not in flight")
+                raise ProtocolError(f"action for episode {header.episode}, not in flight",
+                                    RejectKind.WRONG_EPISODE)
             agent = int(self.keys.last(key))
             if agent != header.sender:
-                raise ProtocolError(f"action of agent {header.sender} on {key}")
+                raise ProtocolError(f"action of agent {header.sender} on {key}",
+                                    RejectKind.SPOOFED_SENDER)
             t = body.get("t")
             if type(t) is not int:
-                raise WireError(f"action without an integer step ({t!r})")
+                raise WireError(f"action without an integer step ({t!r})", RejectKind.BAD_BODY)
             sent = self.digests.get(header.episode)
             if body.get("d") != sent:
                 why = (f"agent {agent} acted in episode {header.episode} on a spec of digest "
                        f"{printable(body.get('d'), 40)}, but the environment sent {sent}")
                 if self.rt.auth is None:  # unauthenticated: anyone may have sent it
-                    raise ProtocolError(f"{why} (forged action?)")
+                    raise ProtocolError(f"{why} (forged action?)", RejectKind.SPOOFED_SENDER)
                 # Signed by the agent: it really ran a spec this environment did not send.
                 self.rt.fail(Forgery(f"forgery: {why} (a start the environment did not "
                                      "send reached that agent)"))
@@ -230,22 +244,22 @@ class Environment:
                 if fut is not None and not fut.done():
                     fut.set_result(None)
         except (WireError, ProtocolError, KeyError, ValueError) as exc:
-            self.rt.reject(f"{key}: {type(exc).__name__}: {exc}")
+            self.rt.reject_error(key, exc)
 
     def on_load(self, key: str, payload: bytes) -> None:
         try:
             header, body = decode_control(payload)
         except WireError as exc:
-            self.rt.reject(f"{key}: {exc}")
+            self.rt.reject_error(key, exc)
             return
         if header.sender != PROXY or header.kind is not Kind.CONTROL:
             self.rt.reject(f"{key}: load report from node {header.sender} "
-                           f"({header.kind.name}), not from the proxy")
+                           f"({header.kind.name}), not from the proxy", RejectKind.SPOOFED_SENDER)
             return
         bad = [k for k in LOAD_KEYS if type(body.get(k)) is not int]
         if bad:
             self.rt.reject(f"{key}: load report of episode {header.episode} without integer "
-                           f"{', '.join(bad)}")
+                           f"{', '.join(bad)}", RejectKind.BAD_BODY)
             return
         fut = self.load_futs.get(header.episode)
         if fut is not None and not fut.done():
@@ -255,7 +269,7 @@ class Environment:
             wrong.update({f"sender {k}": v for k, v in acks.items() if v != sent})
             if wrong and self.rt.auth is None:  # unauthenticated: anyone may have sent it
                 self.rt.reject(f"{key}: load report of episode {header.episode} acknowledges "
-                               "another spec (forged report?)")
+                               "another spec (forged report?)", RejectKind.SPOOFED_SENDER)
                 return
             if wrong:
                 self.rt.fail(Forgery(
@@ -266,7 +280,8 @@ class Environment:
                 return
             fut.set_result(body)
         else:  # the future exists from before the start: anything else is not in flight
-            self.rt.reject(f"{key}: load report of episode {header.episode}, not in flight")
+            self.rt.reject(f"{key}: load report of episode {header.episode}, not in flight",
+                           RejectKind.WRONG_EPISODE)
 
     # -- episodes -------------------------------------------------------------------------------
     async def run_episode(self, planned) -> EpisodeRecord:
@@ -293,7 +308,7 @@ class Environment:
                     control(e, 0, ENVIRONMENT, BROADCAST, spec.to_body()))
         realtime = spec.clock == "realtime"
         step_s = spec.step_ms / 1000.0
-        t0 = time.monotonic()
+        t0 = loop.time()
         while not ep.done:
             self.proxy_restart.check()
             fut = self.act_futs[e] = loop.create_future()
@@ -305,7 +320,7 @@ class Environment:
                 await self.rt.wait(fut, step_s * 1.5 + self.timeout, lambda e=e, ep=ep, t=t: (
                     f"actions of agents {ep.missing()} in episode {e} at step {t}"))
                 next_tick = t0 + (t + 1) * step_s
-                await asyncio.sleep(max(0.0, next_tick - time.monotonic()))
+                await asyncio.sleep(max(0.0, next_tick - loop.time()))
             else:
                 await self.rt.wait(fut, self.timeout, lambda e=e, ep=ep, t=t: (
                     f"actions of agents {ep.missing()} in episode {e} at step {t}: is the "
@@ -357,7 +372,7 @@ class Environment:
                 if stop in done:
                     if self.rt.error is not None:
                         raise self.rt.error
-                    raise RoleFailure(f"stopped ({getattr(self.rt, 'interrupted', 'stop')}) "
+                    raise RoleFailure(f"stopped ({self.rt.interrupted or 'stop'}) "
                                       f"{self.where()}")
         finally:
             for w in workers:
@@ -401,7 +416,7 @@ async def run(config: RoleConfig) -> tuple[int, BenchResults | None]:
             seconds = time.perf_counter() - started
         except (RoleFailure, ProtocolError, ValueError) as exc:
             msg = str(exc)
-            log(config.label, f"error: {msg}")
+            log(config.label, f"error: {msg}", logging.ERROR)
             rt.put(rt.keys.ctl("error"), control(0, 0, ENVIRONMENT, BROADCAST,
                                                  {"role": "env", "message": msg}))
             return 1, None

@@ -19,10 +19,10 @@ the digest of the spec the agent runs.
 from __future__ import annotations
 
 import asyncio
+import logging
 import os
 import signal
 import traceback
-from typing import Any
 
 from agentcomm.protocol.admission import PlanGate
 from agentcomm.protocol.hostile import SequenceGuard, reject_unstarted
@@ -37,13 +37,15 @@ from agentcomm.protocol.lockstep import (
     obs_body,
     sources_for,
 )
-from agentcomm.roles.realtime import RealtimeReceiver
+from agentcomm.protocol.realtime import RealtimeReceiver
+from agentcomm.roles import realtime
 from agentcomm.transport.runtime import RoleConfig, Runtime, log
 from agentcomm.wire import (
     COORDINATOR,
     ENVIRONMENT,
     Header,
     Kind,
+    RejectKind,
     WireError,
     decode_control,
     decode_data,
@@ -57,7 +59,7 @@ class Node:
         self.rt, self.node = rt, node
         self.keys = rt.keys
         self.senders: dict[int, SenderEpisode] = {}
-        self.receivers: dict[int, Any] = {}
+        self.receivers: dict[int, ReceiverEpisode | RealtimeReceiver] = {}
         self.specs: dict[int, EpisodeSpec] = {}
         self.early: dict[int, list[tuple[str, bytes]]] = {}
         self.guards: dict[int, SequenceGuard] = {}  # per-link seq of deliveries (lockstep)
@@ -79,7 +81,7 @@ class Node:
             _, body = decode_control(payload)
             new_run = self.gate.publish(body)
         except (WireError, ValueError, TypeError, KeyError) as exc:
-            self.rt.reject(f"bad plan on {key}: {type(exc).__name__}: {exc}")
+            self.rt.reject(f"bad plan on {key}: {type(exc).__name__}: {exc}", RejectKind.BAD_BODY)
             return
         if new_run:
             for ep in list(self.specs):
@@ -95,7 +97,7 @@ class Node:
         try:
             spec = EpisodeSpec.from_start(payload)
         except (WireError, ValueError, TypeError, KeyError) as exc:
-            self.rt.reject(f"bad start on {key}: {exc}")
+            self.rt.reject_error(f"bad start on {key}", exc)
             return
         claimed = self.claims.get("method")
         if claimed is not None and claimed != spec.method:
@@ -108,14 +110,15 @@ class Node:
             if len(self.held_starts) < MAX_EARLY:
                 self.held_starts.append((key, payload))
             else:
-                self.rt.reject(f"{key}: start of episode {ep} before any plan")
+                self.rt.reject(f"{key}: start of episode {ep} before any plan",
+                               RejectKind.NOT_PLANNED)
             return
         why = self.gate.problem(spec)
         if why is not None:
-            self.rt.reject(f"{key}: {why}")
+            self.rt.reject(f"{key}: {why}", RejectKind.NOT_PLANNED)
             return
         if ep in self.specs or ep in self.finished:
-            self.rt.reject(f"{key}: duplicate start of episode {ep} (replayed)")
+            self.rt.reject(f"{key}: duplicate start of episode {ep} (replayed)", RejectKind.REPLAY)
             return
         self.specs[ep] = spec
         self.digests[ep] = spec.digest
@@ -136,8 +139,8 @@ class Node:
                                            f"{topo.n_agents} agents (ids 0..{topo.n_agents-1})"))
                 return
             if spec.clock == "realtime":
-                self.receivers[ep] = RealtimeReceiver(spec, self.node, self.rt,
-                                                      self._publish_action)
+                self.receivers[ep] = realtime.receiver(spec, self.node, self.rt.loop,
+                                                       self._publish_action)
             else:
                 self.receivers[ep] = ReceiverEpisode(spec, self.node, batch=self.batch)
         for k, p in self.early.pop(ep, []):
@@ -148,7 +151,7 @@ class Node:
         try:
             episode = EpisodeSpec.ended_episode(payload)
         except WireError as exc:
-            self.rt.reject(f"bad episode end on {key}: {exc}")
+            self.rt.reject_error(f"bad episode end on {key}", exc)
             return
         self._forget(episode)
 
@@ -157,8 +160,8 @@ class Node:
             self.finished.add(ep)
         self.senders.pop(ep, None)
         r = self.receivers.pop(ep, None)
-        if r is not None and hasattr(r, "close"):
-            r.close()
+        if isinstance(r, RealtimeReceiver):
+            r.close()  # its deadline timers
         self.early.pop(ep, None)
         self.guards.pop(ep, None)
         self.sender_t.pop(ep, None)
@@ -169,15 +172,16 @@ class Node:
         try:
             header = Header.unpack(payload)
         except WireError as exc:
-            self.rt.reject(f"{key}: {exc}")
+            self.rt.reject_error(key, exc)
             return
         ep = header.episode
         if ep not in self.specs:
             if ep in self.finished:
-                self.rt.reject(f"{key}: message of episode {ep}, which is over (replayed)")
+                self.rt.reject(f"{key}: message of episode {ep}, which is over (replayed)",
+                               RejectKind.REPLAY)
                 return
             if self.n_early >= MAX_EARLY:
-                self.rt.reject(f"{key}: episode {ep} never started")
+                self.rt.reject(f"{key}: episode {ep} never started", RejectKind.WRONG_EPISODE)
                 return
             self.early.setdefault(ep, []).append((key, payload))
             self.n_early += 1
@@ -186,20 +190,23 @@ class Node:
             if "/obs/" in key:
                 if header.sender != ENVIRONMENT or header.kind is not Kind.CONTROL:
                     raise ProtocolError(f"observation from node {header.sender} "
-                                        f"({header.kind.name}), not from the environment")
+                                        f"({header.kind.name}), not from the environment",
+                                        RejectKind.SPOOFED_SENDER)
                 self._obs(ep, payload)
             elif header.kind is Kind.DATA:
                 r = self.receivers.get(ep)
                 if r is None:
-                    raise ProtocolError(f"delivery to {self.rt.config.label}, not a receiver")
+                    raise ProtocolError(f"delivery to {self.rt.config.label}, not a receiver",
+                                        RejectKind.SPOOFED_SENDER)
                 dm = decode_data(payload)
                 if dm.header.receiver != self.node:
-                    raise ProtocolError(f"delivery for node {dm.header.receiver} on {key}")
+                    raise ProtocolError(f"delivery for node {dm.header.receiver} on {key}",
+                                        RejectKind.SPOOFED_SENDER)
                 guard = self.guards.get(ep)
                 why = guard and guard.problem(dm.header.sender, dm.header.receiver,
                                               dm.header.seq)
                 if why:
-                    raise ProtocolError(why)
+                    raise ProtocolError(why, RejectKind.REPLAY)
                 r.on_data(dm.header, dm.values)
                 if guard is not None:
                     guard.accept(dm.header.sender, dm.header.receiver)
@@ -208,32 +215,36 @@ class Node:
                 r = self.receivers.get(ep)
                 if r is None:
                     raise ProtocolError(f"END_OF_STEP to {self.rt.config.label}, "
-                                        "not a receiver")
+                                        "not a receiver", RejectKind.SPOOFED_SENDER)
                 if header.sender != PROXY or header.kind is not Kind.END_OF_STEP:
                     raise ProtocolError(f"END_OF_STEP from node {header.sender} "
-                                        f"({header.kind.name}), not from the proxy")
+                                        f"({header.kind.name}), not from the proxy",
+                                        RejectKind.SPOOFED_SENDER)
                 t = body.get("t")
                 if type(t) is not int:
-                    raise WireError(f"END_OF_STEP without an integer step ({t!r})")
+                    raise WireError(f"END_OF_STEP without an integer step ({t!r})",
+                                    RejectKind.BAD_BODY)
                 action = r.on_end(t, body)
                 if action is not None:
                     self._publish_action(ep, t, action)
         except (WireError, ProtocolError, KeyError, IndexError, ValueError, TypeError) as exc:
-            self.rt.reject(f"{key} (episode {ep}): {type(exc).__name__}: {exc}")
+            self.rt.reject_error(f"{key} (episode {ep})", exc)
 
     def _obs(self, ep: int, payload: bytes) -> None:
         _, body = decode_control(payload)
         t, obs, src = obs_body(body)
         if obs is None and ep in self.receivers:
-            raise WireError(f"observation of step {t} carries no obs for a receiver")
+            raise WireError(f"observation of step {t} carries no obs for a receiver",
+                            RejectKind.BAD_BODY)
         sender = self.senders.get(ep)
         if sender is not None:
             if src is None:
-                raise WireError(f"observation of step {t} carries no sources for a sender")
+                raise WireError(f"observation of step {t} carries no sources for a sender",
+                                RejectKind.BAD_BODY)
             want = self.sender_t.get(ep, 0)
             if t != want:  # a replayed observation must not make us send a step again
                 raise ProtocolError(f"observation for step {t} while the sender is at step "
-                                    f"{want} (old step: replayed?)")
+                                    f"{want} (old step: replayed?)", RejectKind.REPLAY)
             self.sender_t[ep] = t + 1
             for msg in sender.step(t, src):
                 self.rt.put(self.tx_key, msg)
@@ -275,11 +286,12 @@ async def run(config: RoleConfig, node: int) -> int:
         await rt.stop.wait()
         reject_unstarted(rt, n.early)  # wrong episode ids are rejections too
         if rt.error is not None:
-            log(config.label, f"error: {rt.error}")
+            log(config.label, f"error: {rt.error}", logging.ERROR)
             if os.environ.get("AGENTCOMM_DEBUG"):  # `up --debug`: the traceback, after the line
-                log(config.label, "".join(traceback.format_exception(rt.error)).rstrip())
+                log(config.label, "".join(traceback.format_exception(rt.error)).rstrip(),
+                    logging.ERROR)
             return 1
-        if getattr(rt, "interrupted", None):  # a signal, not the run's end: say so
+        if rt.interrupted:  # a signal, not the run's end: say so
             log(config.label, f"stopped by {rt.interrupted}")
             return 128 + signal.Signals[rt.interrupted].value
         await asyncio.sleep(0)

@@ -13,6 +13,7 @@ its END_OF_STEPs, which the environment checks against the spec it sent.
 
 from __future__ import annotations
 
+import logging
 import os
 from typing import Any
 
@@ -20,9 +21,18 @@ from agentcomm.protocol.admission import PlanGate
 from agentcomm.protocol.hooks import NullObserver, ProxyObserver
 from agentcomm.protocol.hostile import SequenceGuard, reject_unstarted, rejection_report
 from agentcomm.protocol.lockstep import PROXY, EpisodeSpec, ProtocolError, ProxyEpisode, control
+from agentcomm.protocol.realtime import RealtimeChannel
 from agentcomm.settings import ChannelSettings
 from agentcomm.transport.runtime import RoleConfig, Runtime, log
-from agentcomm.wire import ENVIRONMENT, Header, Kind, WireError, decode_control, decode_data
+from agentcomm.wire import (
+    ENVIRONMENT,
+    Header,
+    Kind,
+    RejectKind,
+    WireError,
+    decode_control,
+    decode_data,
+)
 
 MAX_EARLY = 100_000
 
@@ -30,7 +40,7 @@ MAX_EARLY = 100_000
 class Proxy:
     def __init__(self, rt: Runtime, observer: ProxyObserver) -> None:
         self.rt, self.keys, self.observer = rt, rt.keys, observer
-        self.episodes: dict[int, Any] = {}
+        self.episodes: dict[int, ProxyEpisode | RealtimeChannel] = {}
         self.early: dict[int, list[tuple[str, bytes]]] = {}
         self.guards: dict[int, SequenceGuard] = {}  # per-link seq of copies in (lockstep)
         self.finished: set[int] = set()  # a replayed start or copy of these is refused
@@ -49,7 +59,7 @@ class Proxy:
             _, body = decode_control(payload)
             new_run = self.gate.publish(body)
         except (WireError, ValueError, TypeError, KeyError) as exc:
-            self.rt.reject(f"bad plan on {key}: {type(exc).__name__}: {exc}")
+            self.rt.reject(f"bad plan on {key}: {type(exc).__name__}: {exc}", RejectKind.BAD_BODY)
             return
         if new_run:  # another run of an environment (--keep-roles): ids start again
             for ep in list(self.episodes.values()):
@@ -71,17 +81,18 @@ class Proxy:
         try:
             spec = EpisodeSpec.from_start(payload)
         except (WireError, ValueError, TypeError, KeyError) as exc:
-            self.rt.reject(f"bad start on {key}: {exc}")
+            self.rt.reject_error(f"bad start on {key}", exc)
             return
         if not self.gate.ready:  # the plan comes first; hold the start until it does
             if len(self.held_starts) < MAX_EARLY:
                 self.held_starts.append((key, payload))
             else:
-                self.rt.reject(f"{key}: start of episode {spec.episode} before any plan")
+                self.rt.reject(f"{key}: start of episode {spec.episode} before any plan",
+                               RejectKind.NOT_PLANNED)
             return
         why = self.gate.problem(spec)
         if why is not None:
-            self.rt.reject(f"{key}: {why}")
+            self.rt.reject(f"{key}: {why}", RejectKind.NOT_PLANNED)
             return
         if self.claimed is not None and spec.channel_settings not in (
                 self.claimed, ChannelSettings(step_ms=self.claimed.step_ms)):
@@ -90,21 +101,20 @@ class Proxy:
                 f"this proxy was started with {self.claimed.label()}"))
             return
         if spec.episode in self.episodes or spec.episode in self.finished:
-            self.rt.reject(f"{key}: duplicate start of episode {spec.episode} (replayed)")
+            self.rt.reject(f"{key}: duplicate start of episode {spec.episode} (replayed)",
+                           RejectKind.REPLAY)
             return
         if spec.clock != "realtime":
             self.guards[spec.episode] = SequenceGuard()
         if spec.clock == "realtime":
-            from agentcomm.roles.realtime import RealtimeProxyEpisode
-            self.episodes[spec.episode] = RealtimeProxyEpisode(spec, self)
+            from agentcomm.roles.realtime import proxy_episode
+            self.episodes[spec.episode] = proxy_episode(spec, self)
         else:
             self.episodes[spec.episode] = ProxyEpisode(spec)
         self.digests[spec.episode] = spec.digest
         self.acks[spec.episode] = {}
-        spec_hook = getattr(self.observer, "on_episode_spec", None)  # optional (the recorder)
-        if spec_hook is not None:
-            spec_hook(spec.episode, spec.to_body())
-        self.observer.on_episode_start(spec.episode, spec.seed, spec.settings)
+        self.observer.on_episode_spec(spec.episode, spec.to_body())
+        self.observer.on_episode_start(spec.episode, spec.seed, spec.settings.to_dict())
         for k, p in self.early.pop(spec.episode, []):
             self.n_early -= 1
             self.on_tx(k, p)
@@ -114,16 +124,17 @@ class Proxy:
         try:
             header = Header.unpack(payload)
         except WireError as exc:
-            self.rt.reject(f"{key}: {exc}")
+            self.rt.reject_error(key, exc)
             return
         ep = self.episodes.get(header.episode)
         if ep is None:
             if header.episode in self.finished:
                 self.rt.reject(f"{key}: message of episode {header.episode}, which is over "
-                               "(replayed)")
+                               "(replayed)", RejectKind.REPLAY)
                 return
             if self.n_early >= MAX_EARLY:
-                self.rt.reject(f"{key}: episode {header.episode} never started")
+                self.rt.reject(f"{key}: episode {header.episode} never started",
+                               RejectKind.WRONG_EPISODE)
                 return
             self.early.setdefault(header.episode, []).append((key, payload))
             self.n_early += 1
@@ -131,17 +142,19 @@ class Proxy:
         try:
             sender = self.keys.last(key)
             if sender != ("coordinator" if header.sender == 0xFFFE else str(header.sender)):
-                raise ProtocolError(f"message from node {header.sender} on {key}")
+                raise ProtocolError(f"message from node {header.sender} on {key}",
+                                    RejectKind.SPOOFED_SENDER)
             if header.kind is Kind.DATA:
                 dm = decode_data(payload)
                 guard = self.guards.get(header.episode)
                 if guard is not None:
                     if header.stamp != ep.t % 65536:
                         raise ProtocolError(f"copy stamped step {header.stamp} while the proxy "
-                                            f"is at step {ep.t} (old step: replayed?)")
+                                            f"is at step {ep.t} (old step: replayed?)",
+                                            RejectKind.REPLAY)
                     why = guard.problem(header.sender, header.receiver, header.seq)
                     if why:
-                        raise ProtocolError(why)
+                        raise ProtocolError(why, RejectKind.REPLAY)
                 ep.on_data(dm.header, dm.values)
                 if guard is not None:
                     guard.accept(header.sender, header.receiver)
@@ -151,13 +164,13 @@ class Proxy:
             t = body.get("t")
             if header.kind is not Kind.END_OF_STEP or type(t) is not int:
                 raise WireError(f"expected END_OF_STEP with an integer step, got "
-                                f"{header.kind.name} t={t!r}")
+                                f"{header.kind.name} t={t!r}", RejectKind.BAD_KIND)
             res = ep.on_end(header.sender, t)
             acks = self.acks.get(header.episode)
             if acks is not None:  # the spec digest this sender acknowledges (issue 10),
                 acks.setdefault(sender, str(body.get("d")))  # from an END_OF_STEP taken
         except (WireError, ProtocolError, KeyError, IndexError, ValueError) as exc:
-            self.rt.reject(f"{key} (episode {header.episode}): {type(exc).__name__}: {exc}")
+            self.rt.reject_error(f"{key} (episode {header.episode})", exc)
             return
         if res is not None:
             self.publish_step(header.episode, ep, res)
@@ -190,37 +203,35 @@ class Proxy:
         try:
             header, body = decode_control(payload)
         except WireError as exc:
-            self.rt.reject(f"bad truth on {key}: {exc}")
+            self.rt.reject_error(f"bad truth on {key}", exc)
             return
         self.observer.on_truth(header.episode, int(body.get("step", -1)), body)
 
     def on_result(self, key: str, payload: bytes) -> None:
-        """The environment's result of an episode, for observers with ``on_result``."""
+        """The environment's result of an episode (for observers that want results)."""
         try:
             header, body = decode_control(payload)
         except WireError as exc:
-            self.rt.reject(f"bad result on {key}: {exc}")
+            self.rt.reject_error(f"bad result on {key}", exc)
             return
         self.observer.on_result(header.episode, body.get("record", body))
 
     def on_rejected(self, key: str, payload: bytes) -> None:
         """A role's rejection counts (``ctl/rejected/<role>/<id>``): into the recording, as
-        raw wire messages (and to ``observer.on_rejections`` where the observer has it)."""
+        raw wire messages, and to ``observer.on_rejections``."""
         try:
             _, body = decode_control(payload)
         except WireError as exc:
-            self.rt.reject(f"bad rejection report on {key}: {exc}")
+            self.rt.reject_error(f"bad rejection report on {key}", exc)
             return
         self.observer.on_raw(key, payload)
-        hook = getattr(self.observer, "on_rejections", None)
-        if hook is not None:
-            hook(str(body.get("role")), str(body.get("id")), body)
+        self.observer.on_rejections(str(body.get("role")), str(body.get("id")), body)
 
     def on_end(self, key: str, payload: bytes) -> None:
         try:
             episode = EpisodeSpec.ended_episode(payload)
         except WireError as exc:
-            self.rt.reject(f"bad episode end on {key}: {exc}")
+            self.rt.reject_error(f"bad episode end on {key}", exc)
             return
         ep = self.episodes.pop(episode, None)
         self.guards.pop(episode, None)
@@ -228,13 +239,13 @@ class Proxy:
         self.acks.pop(episode, None)
         if ep is not None:
             self.finished.add(episode)
-        if ep is not None and hasattr(ep, "close"):
-            ep.close()
+        if isinstance(ep, RealtimeChannel):
+            ep.close()  # its timers
 
 
 async def run(config: RoleConfig, observer: ProxyObserver | None = None) -> int:
     observer = observer or NullObserver()
-    if getattr(observer, "wants_truth", False):
+    if observer.wants_truth:
         config.claims["truth"] = True
     try:
         async with Runtime(config) as rt:
@@ -244,9 +255,9 @@ async def run(config: RoleConfig, observer: ProxyObserver | None = None) -> int:
             rt.subscribe(rt.keys.ctl("end"), p.on_end)
             rt.subscribe(rt.keys.tx_all, p.on_tx)
             rt.subscribe(rt.keys.ctl("rejected/**"), p.on_rejected)
-            if getattr(observer, "wants_truth", False):
+            if observer.wants_truth:
                 rt.subscribe(rt.keys.ctl("truth"), p.on_truth)
-            if callable(getattr(observer, "on_result", None)):  # optional (the recorder)
+            if observer.wants_results:
                 rt.subscribe(rt.keys.ctl("result"), p.on_result)
             rt.announce()
             log(config.label, f"up on run {config.run}")
@@ -256,9 +267,9 @@ async def run(config: RoleConfig, observer: ProxyObserver | None = None) -> int:
                 p.on_rejected(rt.keys.ctl("rejected/proxy/proxy"), rejection_report(
                     "proxy", "proxy", os.getpid(), rt.rejections))
             if rt.error is not None:
-                log(config.label, f"error: {rt.error}")
+                log(config.label, f"error: {rt.error}", logging.ERROR)
                 return 1
-            if getattr(rt, "interrupted", None):  # a signal, not the run's end: say so
+            if rt.interrupted:  # a signal, not the run's end: say so
                 log(config.label, f"stopped by {rt.interrupted}")
             log(config.label, f"{p.copies_in} copies in, {p.copies_out} delivered, "
                               f"{rt.bad_messages} rejected")

@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import gc
+import logging
 import os
 import secrets
 import signal
@@ -32,8 +33,14 @@ from agentcomm.protocol.framing import is_frame, pack_frame, unpack_frame
 from agentcomm.protocol.text import printable
 from agentcomm.transport.bridge import Bridge
 from agentcomm.transport.keys import Keys
-from agentcomm.transport.session import Endpoints, NetError, block_publisher, open_session
-from agentcomm.wire import AUTH_VERSION, Kind, WireError, decode_control
+from agentcomm.transport.session import (
+    Endpoints,
+    NetError,
+    block_publisher,
+    open_session,
+    put_control,
+)
+from agentcomm.wire import AUTH_VERSION, Kind, RejectKind, WireError, decode_control
 
 DEFAULT_TIMEOUT = 30.0
 
@@ -61,10 +68,45 @@ class RoleConfig:
         return self.role if self.ident == self.role else f"{self.role} {self.ident}"
 
 
-def log(label: str, message: str) -> None:
-    """One line on stderr; text from the network in ``message`` is escaped (issue 10)."""
-    sys.stderr.write(f"[{label} pid {os.getpid()}] {printable(message)}\n")
-    sys.stderr.flush()
+#: The level of the roles' logs: debug, info (default), warning or error.
+LOG_ENV = "AGENTCOMM_LOG"
+#: Zenoh's own logs follow $RUST_LOG (zenoh-python's examples' init_log_from_env_or); they go to
+#: stdout, so they are off unless $RUST_LOG is set.
+ZENOH_LOG_DEFAULT = "error"
+_logger = logging.getLogger("agentcomm.roles")
+_logging_ready = False
+
+
+def setup_logging() -> None:
+    """Role logs through :mod:`logging` on stderr as ``[role pid N] message``, at the level of
+    $AGENTCOMM_LOG; Zenoh's own logs from $RUST_LOG.  Idempotent."""
+    global _logging_ready
+    if _logging_ready:
+        return
+    raw = os.environ.get(LOG_ENV, "info")
+    level = logging.getLevelName(raw.upper())
+    if not isinstance(level, int):
+        raise NetError(f"${LOG_ENV}={raw!r}: use debug, info, warning or error")
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("[%(role)s pid %(process)d] %(message)s"))
+    _logger.addHandler(handler)
+    _logger.setLevel(level)
+    _logger.propagate = False
+    # Zenoh's own logger writes to stdout, which carries `up --json`'s document and a role's
+    # results: it is turned on only when the user asks for it with $RUST_LOG.
+    if os.environ.get("RUST_LOG"):
+        with contextlib.suppress(Exception):  # already initialised in this process
+            zenoh.init_log_from_env_or(ZENOH_LOG_DEFAULT)
+    _logging_ready = True
+
+
+def log(label: str, message: str, level: int = logging.INFO) -> None:
+    """Log ``message`` of the role ``label`` (see :func:`setup_logging`); text from the
+    network in it is escaped (issue 10)."""
+    if not _logging_ready:
+        setup_logging()
+    # Text from the network in ``message`` is escaped (issue 10): it is data, not terminal codes.
+    _logger.log(level, printable(message), extra={"role": label})
 
 
 class Runtime:
@@ -76,6 +118,7 @@ class Runtime:
         self.session: zenoh.Session | None = None
         self.stop = asyncio.Event()
         self.error: BaseException | None = None
+        self.interrupted: str | None = None  # the signal's name, once one stopped the role
         self._declared: list[Any] = []
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._tasks: list[asyncio.Task] = []
@@ -100,6 +143,7 @@ class Runtime:
         # start-up made out of the collector's way and collect the young generation rarely.
         gc.freeze()
         gc.set_threshold(50_000, 50, 100)
+        setup_logging()
         self.session = open_session(self.config.endpoints)
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):  # not main thread
@@ -138,21 +182,26 @@ class Runtime:
             return message
         return self.auth.seal(key, key[len(self._base):], message)
 
-    def check(self, key: str, message: bytes) -> str | None:
-        """Why ``message`` on ``key`` must be rejected before anyone reads it (None: take
+    def check_error(self, key: str, message: bytes) -> WireError | None:
+        """The error that refuses ``message`` on ``key`` before anyone reads it (None: take
         it): its tags with a run key; without one (--insecure), only that it has none."""
         if self.auth is None:
             if len(message) > 2 and message[:2] == b"AC" and message[2] == AUTH_VERSION:
-                return ("bad tag: authenticated message (wire version 2) but this role runs "
-                        "--insecure, without a run key")
+                return AuthError("bad tag: authenticated message (wire version 2) but this "
+                                 "role runs --insecure, without a run key")
             return None
         if not key.startswith(self._base):
-            return f"bad tag: key {key} is not of run {self.keys.run}"
+            return AuthError(f"bad tag: key {key} is not of run {self.keys.run}")
         try:
             self.auth.open(key, key[len(self._base):], message)
-        except (AuthError, WireError) as exc:
-            return f"{exc}"
+        except WireError as exc:  # AuthError included
+            return exc
         return None
+
+    def check(self, key: str, message: bytes) -> str | None:
+        """Why ``message`` on ``key`` must be rejected (None: take it); see :meth:`check_error`."""
+        refused = self.check_error(key, message)
+        return None if refused is None else str(refused)
 
     def _checked(self, handler: Callable[[str, bytes], None]) -> Callable[[str, bytes], None]:
         def checked(k: str, payload: bytes) -> None:
@@ -160,14 +209,14 @@ class Runtime:
                 try:
                     messages = unpack_frame(payload)
                 except WireError as exc:
-                    self.reject(f"{k}: {exc}")
+                    self.reject_error(k, exc)
                     return
             else:
                 messages = [payload]
             for m in messages:
-                why = self.check(k, m)
-                if why is not None:
-                    self.reject(f"{k}: {why}")
+                refused = self.check_error(k, m)
+                if refused is not None:
+                    self.reject_error(k, refused)
                     continue
                 handler(k, m)
         return checked
@@ -179,7 +228,8 @@ class Runtime:
             t.cancel()
         if self.rejections.total and self.session is not None:
             with contextlib.suppress(Exception):  # the final counts, best effort
-                self.publish_rejections()
+                self.publish_rejections(final=True)
+                self.flush()  # now: the session closes before the loop would run it
         for d in reversed(self._declared):
             with contextlib.suppress(Exception):  # already gone with the session
                 d.undeclare()
@@ -198,10 +248,12 @@ class Runtime:
         self._declared.append(tok)
 
     def _on_stop(self, key: str, payload: bytes) -> None:
-        from agentcomm.protocol.hostile import stop_problem
-        why = stop_problem(payload)  # garbage on ctl/stop must not stop anyone
-        if why is not None:
-            self.reject(f"{key}: {why}")
+        from agentcomm.protocol.hostile import check_stop
+        from agentcomm.protocol.lockstep import ProtocolError
+        try:
+            check_stop(payload)  # garbage on ctl/stop must not stop anyone
+        except (WireError, ProtocolError) as exc:
+            self.reject_error(f"{key}: bad stop", exc)
             return
         self.stop.set()
 
@@ -256,6 +308,11 @@ class Runtime:
     def _put_now(self, key: str, payload: bytes) -> None:
         if self.session is None:
             return
+        if "/ctl/" in key:
+            # Control messages are few: no declared publisher, hence no writer-side filtering
+            # (agentcomm.transport.session.put_control says why).
+            put_control(self.session, key, payload)
+            return
         pub = self._publishers.get(key)
         if pub is None:
             pub = self._publishers[key] = block_publisher(self.session, key)
@@ -267,15 +324,15 @@ class Runtime:
         (or of ``key``); a reply whose tags do not check out is rejected, as is one whose
         claims name another role than its key.  Blocks up to ``timeout``."""
         out, bad = self._query(timeout, key)
-        for why in bad:
-            self.reject(why)
+        for why, kind in bad:
+            self.reject(why, kind)
         return out
 
     async def hellos(self, timeout: float, key: str | None = None) -> list[dict[str, Any]]:
         """:meth:`query_configs` without blocking the loop (the query runs in a thread)."""
         out, bad = await self.loop.run_in_executor(None, self._query, timeout, key)
-        for why in bad:
-            self.reject(why)
+        for why, kind in bad:
+            self.reject(why, kind)
         return out
 
     async def confirm_alive(self, role: str, ident: str, token: str,
@@ -311,14 +368,15 @@ class Runtime:
         _, _, pid, token = parsed
         if pid != w["pid"] or token != w["token"]:
             self.reject(f"{key}: liveliness token that the environment did not announce "
-                        "went away (ignored)")
+                        "went away (ignored)", RejectKind.FAKE_TOKEN)
             return
         self._tasks.append(self.loop.create_task(self._env_gone(pid, token)))
 
     async def _env_gone(self, pid: int, token: str) -> None:
         if await self.confirm_alive("env", "env", token):
             self.reject(f"the environment's liveliness token (pid {pid}) was withdrawn but the "
-                        "environment still answers: forged withdrawal, ignored")
+                        "environment still answers: forged withdrawal, ignored",
+                        RejectKind.FAKE_TOKEN)
             return
         # Its last messages (ctl/stop at the end of a run) may still be on their way: the
         # token's withdrawal and the data travel separately.
@@ -333,10 +391,11 @@ class Runtime:
         self.fail(RoleFailure(f"the environment (pid {pid}) is gone and did not keep this "
                               "role (no --keep-roles): exiting"))
 
-    def _query(self, timeout: float, key: str | None) -> tuple[list[dict[str, Any]],
-                                                                list[str]]:
+    def _query(self, timeout: float, key: str | None
+               ) -> tuple[list[dict[str, Any]], list[tuple[str, RejectKind]]]:
+        """(the hellos that check out, (reason, kind) of each reply refused)."""
         out: list[dict[str, Any]] = []
-        bad: list[str] = []
+        bad: list[tuple[str, RejectKind]] = []
         # Every role's queryable must answer: the default target (BEST_MATCHING) asks one.
         replies = self.session.get(key or self.keys.config_all(),
                                    target=zenoh.QueryTarget.ALL,
@@ -348,18 +407,18 @@ class Runtime:
             k, payload = str(reply.ok.key_expr), reply.ok.payload.to_bytes()
             if k == self.keys.config(self.config.role, self.config.ident):
                 continue  # our own hello
-            why = self.check(k, payload)
-            if why is None:
-                try:
-                    _, body = decode_control(payload)
-                except WireError as exc:
-                    why = f"bad hello: {exc}"
-                else:
-                    if k != self.keys.config(str(body.get("role")), str(body.get("id"))):
-                        why = (f"bad hello: claims of {body.get('role')} {body.get('id')} on "
-                               f"{k} (spoofed_sender)")
-            if why is not None:
-                bad.append(f"{k}: {why}")
+            refused = self.check_error(k, payload)
+            if refused is not None:
+                bad.append((f"{k}: {refused}", refused.kind))
+                continue
+            try:
+                _, body = decode_control(payload)
+            except WireError as exc:
+                bad.append((f"{k}: bad hello: {exc}", exc.kind))
+                continue
+            if k != self.keys.config(str(body.get("role")), str(body.get("id"))):
+                bad.append((f"{k}: bad hello: claims of {body.get('role')} {body.get('id')} on "
+                            f"{k}", RejectKind.SPOOFED_SENDER))
                 continue
             out.append(body)
         return out, bad
@@ -370,24 +429,30 @@ class Runtime:
             self.error = exc
         self.stop.set()
 
-    def reject(self, why: str) -> None:
-        """Count and log (rate-limited) a malformed or unexpected message; never crash."""
+    def reject(self, why: str, kind: RejectKind) -> None:
+        """Count by kind and log (rate-limited) a malformed or unexpected message; never
+        crash."""
         why = printable(why, 600)  # reasons quote network text; they are logged and published
         self.bad_messages += 1
-        kind = self.rejections.add(why)
+        self.rejections.add(why, kind)
         now = time.monotonic()
         if now - self._last_log > 1.0:
             self._last_log = now
             log(self.config.label, f"rejected a message ({self.bad_messages} so far, "
-                                   f"{kind}): {why}")
+                                   f"{kind.value}): {why}", logging.WARNING)
 
-    def publish_rejections(self) -> None:
+    def reject_error(self, context: str, exc: BaseException) -> None:
+        """:meth:`reject` for the error that refused a message (its kind is the error's)."""
+        from agentcomm.protocol.hostile import kind_of
+        self.reject(f"{context}: {type(exc).__name__}: {exc}", kind_of(exc))
+
+    def publish_rejections(self, final: bool = False) -> None:
         """Publish the rejection counts by kind on ``ctl/rejected/<role>/<id>`` (the proxy
-        hands them to its recorder)."""
+        hands them to its recorder); ``final``: the last report, as the role exits."""
         from agentcomm.protocol.hostile import rejection_report
         c = self.config
         self.put(self.keys.ctl(f"rejected/{c.role}/{c.ident}"),
-                 rejection_report(c.role, c.ident, os.getpid(), self.rejections))
+                 rejection_report(c.role, c.ident, os.getpid(), self.rejections, final))
 
     async def _report_rejections(self) -> None:
         while True:
@@ -413,7 +478,7 @@ class Runtime:
         if self.error is not None:
             raise self.error
         if self.stop.is_set():
-            raise RoleFailure(f"stopped ({getattr(self, 'interrupted', 'stop requested')}) "
+            raise RoleFailure(f"stopped ({self.interrupted or 'stop requested'}) "
                               f"while waiting for {what}")
         raise RoleFailure(f"timed out after {timeout:g} s waiting for {what}")
 

@@ -178,8 +178,9 @@ def test_every_service_command_is_accepted_by_the_cli(env: dict[str, str]) -> No
                         f"{exc.format_message()}")
         seen[name] = ctx
     env_ctx = seen["environment"].params
-    assert env_ctx["task"] == [env.get("TASK", "nav")]
-    assert env_ctx["method"] == [env.get("METHOD", "full")]
+    # click hands repeatable options over as a tuple, typer as a list: compare the values.
+    assert list(env_ctx["task"]) == [env.get("TASK", "nav")]
+    assert list(env_ctx["method"]) == [env.get("METHOD", "full")]
     assert env_ctx["episodes"] == int(env.get("EPISODES", 30))
     proxy = seen["proxy"].params
     assert proxy["loss"] == float(env.get("LOSS", 0))
