@@ -144,7 +144,7 @@ def write_tags(rec: Recording, analysis: Analysis, out: str | Path) -> Path:
                     "first_step": t.first_step, "last_step": t.last_step, "task": t.task,
                     "method": t.method, "condition": t.condition,
                     "evidence": json.dumps(t.evidence, sort_keys=True)}
-            body = {"start_time": _stamp(t0), "end_time": _stamp(t1),
+            body = {"timestamp": _stamp(t0), "duration": _stamp(max(t1 - t0, 0)),
                     "metadata": [{"key": k, "value": str(v)} for k, v in meta.items()]}
             w.add_message(cid, t0, json.dumps(body).encode(), t0, seq)
         w.finish()

@@ -41,7 +41,7 @@ def deliveries(path: str | Path, start_offset: float = 0.0) -> list[tuple[int, s
         if m.topic.startswith(S.WIRE_PREFIX + "rx/"):
             key = m.channel_metadata.get("key") or ("agentcomm/replay/" + m.topic[len(
                 S.WIRE_PREFIX):])
-            rows.append((m.log_time, key, m.data))
+            rows.append((m.log_time, key, m.raw))
     rows.sort(key=lambda r: r[0])
     if rows and start_offset > 0:
         t0 = rows[0][0] + int(start_offset * 1e9)

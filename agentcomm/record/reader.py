@@ -21,6 +21,7 @@ from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Sch
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from agentcomm.record import schemas as S
+from agentcomm.record.twin import legacy_truth, raw_bytes
 
 _MAGIC = b"\x89MCAP0\r\n"
 
@@ -51,6 +52,15 @@ class Msg:
 
     def json(self) -> Any:
         return json.loads(self.data)
+
+    @property
+    def is_wire(self) -> bool:
+        return self.topic.startswith(S.WIRE_PREFIX)
+
+    @property
+    def raw(self) -> bytes:
+        """The exact wire bytes of a wire message (either recording format)."""
+        return raw_bytes(self.encoding, self.data)
 
 
 def check_file(path: str | Path) -> Path:
@@ -181,7 +191,7 @@ def _release(episodes: dict[int, Episode], m: Msg) -> None:
     from agentcomm.wire import Header, Kind, WireError
 
     try:
-        h = Header.unpack(m.data)
+        h = Header.unpack(m.raw)
     except WireError:
         return
     if h.kind is not Kind.DATA:
@@ -218,7 +228,7 @@ class Recording:
             counts[m.topic] = counts.get(m.topic, 0) + 1
             start = m.log_time if start is None else min(start, m.log_time)
             end = m.log_time if end is None else max(end, m.log_time)
-            if m.encoding != "json":
+            if m.encoding != "json" or m.is_wire:
                 if wire:
                     raw.append(m)
                 if m.topic.startswith(S.WIRE_PREFIX + "rx/"):
@@ -235,6 +245,8 @@ class Recording:
             ep.first_ns = m.log_time if ep.first_ns is None else min(ep.first_ns, m.log_time)
             ep.last_ns = m.log_time if ep.last_ns is None else max(ep.last_ns, m.log_time)
             kind = kinds.get(m.topic)
+            if kind == "truth":
+                obj = legacy_truth(obj)
             if kind is not None:
                 getattr(ep, kind).append(obj)
                 st = obj.get("step")

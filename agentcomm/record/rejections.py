@@ -26,7 +26,7 @@ def recorded_rejections(path: Path, channels: dict[str, int] | None = None) -> d
         if not m.topic.startswith(REJECTED_TOPIC):
             continue
         try:
-            _, body = decode_control(m.data)
+            _, body = decode_control(m.raw)
         except WireError:
             continue
         who = f"{body.get('role')} {body.get('id')}"

@@ -2,8 +2,9 @@
 
 One MCAP file per run.  Channels people look at are JSON (``message_encoding="json"``) with a
 JSON Schema (``schema encoding="jsonschema"``), so Foxglove opens the file and plots any field;
-raw wire bytes are kept on ``/agentcomm/wire/...`` channels (``message_encoding`` =
-:data:`WIRE_ENCODING`, no schema).  docs/recording.md describes every field.
+wire messages are kept on ``/agentcomm/wire/...`` channels as JSON twins (header, payload
+summary, the exact bytes in base64: :mod:`agentcomm.record.twin`).  docs/recording.md
+describes every field.
 
 Times: ``log_time`` is nanoseconds since the Unix epoch.  The networked proxy stamps wall-clock
 time; recordings made in process stamp *emulated* time (one step = ``step_ms``), so the timeline
@@ -18,7 +19,9 @@ from typing import Any
 from agentcomm.wire import BROADCAST, COORDINATOR, ENVIRONMENT
 
 PROFILE = "agentcomm"
-FORMAT_VERSION = 1
+#: 2: wire messages as JSON twins with their bytes in ``raw``, truth as objects (format 1 kept
+#: raw bytes on ``agentcomm-wire`` channels and truth as arrays of arrays; both still read).
+FORMAT_VERSION = 2
 #: Name of the MCAP Metadata record with the run's metadata (seed, settings, versions).
 RUN_METADATA = "agentcomm.run"
 
@@ -29,7 +32,7 @@ TOPIC_RX = "/agentcomm/channel/rx"
 TOPIC_TRUTH = "/agentcomm/env/truth"
 TOPIC_TAGS = "/agentcomm/tags"
 WIRE_PREFIX = "/agentcomm/wire/"
-WIRE_ENCODING = "agentcomm-wire"  # header || msgpack body, docs/wire.md
+WIRE_ENCODING = "agentcomm-wire"  # format 1 wire channels: header || msgpack body, docs/wire.md
 
 #: Primary event of a record on /channel/tx and /channel/rx ("event" field).
 TX_EVENTS = ("sent", "dropped")
@@ -77,12 +80,47 @@ def normalise_link(text: str) -> str:
 
 
 # --- JSON Schemas -------------------------------------------------------------------------------
+#
+# Foxglove reads a JSON channel's schema with a small parser (``parseJsonSchema`` in its
+# mcap-support package): every object needs ``properties``, every array needs ``items``, arrays
+# of arrays and ``null`` types are refused, enumerations are ``oneOf`` lists of numeric
+# ``const``.  The schemas below keep to that subset (tests/record/test_record_foxglove.py checks
+# every channel of real recordings with a checker of those rules), so every field can be
+# plotted and inspected by name.
 
 _INT = {"type": "integer"}
 _NUM = {"type": "number"}
 _STR = {"type": "string"}
-_OBJ = {"type": "object"}
-_FLAGS = {"type": "array", "items": {"type": "string", "enum": list(FLAGS)}}
+_BOOL = {"type": "boolean"}
+
+
+def _d(base: dict[str, Any], description: str) -> dict[str, Any]:
+    return {**base, "description": description}
+
+
+def obj(props: dict[str, Any], description: str = "", title: str | None = None,
+        required: list[str] | None = None) -> dict[str, Any]:
+    out: dict[str, Any] = {"type": "object", "properties": props}
+    if title:
+        out["title"] = title
+    if description:
+        out["description"] = description
+    if required:
+        out["required"] = required
+    return out
+
+
+def arr(items: dict[str, Any], description: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {"type": "array", "items": items}
+    if description:
+        out["description"] = description
+    return out
+
+
+def enum(title: str, names: list[str], description: str = "") -> dict[str, Any]:
+    """An integer enumeration the way Foxglove reads one (``oneOf`` of numeric ``const``)."""
+    return {"title": title, "description": description,
+            "oneOf": [{"title": n, "const": i} for i, n in enumerate(names)]}
 
 
 def _schema(title: str, description: str, props: dict[str, Any],
@@ -92,68 +130,179 @@ def _schema(title: str, description: str, props: dict[str, Any],
             "required": required}
 
 
-_COMMON = {"episode": {**_INT, "description": "episode id (header episode field)"},
-           "step": {**_INT, "description": "decision step of the event"}}
-_LINK = {"link": {**_STR, "description": "SENDER:RECEIVER, e.g. coordinator:agent2"},
-         "sender": _INT, "receiver": _INT, "copy": _INT}
+def _py_type(annotation: Any) -> dict[str, Any]:
+    """A dataclass field's annotation (a string under postponed evaluation) -> JSON type."""
+    text = annotation if isinstance(annotation, str) else getattr(annotation, "__name__",
+                                                                  str(annotation))
+    if "float" in text:
+        return _NUM
+    if "int" in text:
+        return _INT
+    if "bool" in text:
+        return _BOOL
+    return _STR
+
+
+def _value_type(value: Any) -> dict[str, Any]:
+    if isinstance(value, bool):
+        return _BOOL
+    if isinstance(value, int):
+        return _INT
+    if isinstance(value, float):
+        return _NUM
+    return _STR
+
+
+def _channel_props() -> dict[str, Any]:
+    from dataclasses import fields
+
+    from agentcomm.settings import ChannelSettings
+
+    # burst and budget may be null ("off"): Foxglove's parser has no null type, and a null
+    # value of a number field reads as empty, which is what it means.
+    return {f.name: _py_type(f.type) for f in fields(ChannelSettings)}
+
+
+def _task_props() -> dict[str, Any]:
+    """Every setting of every stock task (the recorded task has a subset)."""
+    from agentcomm.tasks import make_task
+
+    props: dict[str, Any] = {}
+    for name in ("nav", "search", "cp"):
+        for k, v in make_task(name).settings().items():
+            props.setdefault(k, _value_type(v))
+    return props
+
+
+def _method_props() -> dict[str, Any]:
+    """Every parameter of every stock method (a custom method may add its own)."""
+    from agentcomm.methods import make_method
+
+    props: dict[str, Any] = {}
+    for name in ("no-comm", "full", "compressed", "event", "resilient"):
+        for k, v in make_method(name).params().items():
+            props.setdefault(k, _NUM if v is None else _value_type(v))
+    return props
+
+
+def _result_props() -> dict[str, Any]:
+    from dataclasses import fields
+
+    from agentcomm.bench.sweep import EpisodeRecord
+
+    return {f.name: _py_type(f.type) for f in fields(EpisodeRecord)}
+
+
+_FLAGS = arr({"type": "string", "enum": list(FLAGS)}, "secondary facts: " + ", ".join(FLAGS))
+_COMMON = {"episode": _d(_INT, "episode id (header episode field)"),
+           "step": _d(_INT, "decision step of the event")}
+_LINK = {"link": _d(_STR, "SENDER:RECEIVER, e.g. coordinator:agent2"),
+         "sender": _d(_INT, "sender node id (coordinator 65534)"),
+         "receiver": _d(_INT, "receiver node id"),
+         "copy": _d(_INT, "copy index within the step (-1: none handed)")}
+SCORES = obj({"performance": _d(_NUM, "task performance, percent"),
+              "precision": _d(_NUM, "CP precision, percent"),
+              "recall": _d(_NUM, "CP recall, percent")}, "task scores")
+LOAD = obj({"messages_per_step": _NUM, "payload_bits_per_step": _NUM,
+            "wire_bytes_per_step": _NUM, "sent_fraction": _NUM,
+            "messages": _d(_INT, "copies sent (proxy count)"),
+            "payload_bits": _d(_INT, "payload bits sent (proxy count)"),
+            "wire_bytes": _d(_INT, "wire bytes sent (proxy count)"),
+            "sent_slots": _INT, "n_steps": _INT, "n_messages": _INT},
+           "channel load of the episode")
 
 SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
     TOPIC_EPISODE_START: ("agentcomm.EpisodeStart", _schema(
         "agentcomm.EpisodeStart",
         "An episode begins: its seed and every setting needed to re-run it",
         {"episode": _INT, "seed": _INT,
-         "task": {**_OBJ, "description": "{name, settings}"},
-         "method": {**_OBJ, "description": "{name, params}"},
-         "channel": {**_OBJ, "description": "ChannelSettings fields"},
-         "n_steps": _INT, "copies": _INT,
-         "links": {"type": "array", "description": "[sender, receiver, message] per link"}},
+         "task": obj({"name": _STR, "settings": obj(_task_props(), "task settings")},
+                     "the task and its settings"),
+         "method": obj({"name": _STR, "params": obj(_method_props(), "method parameters")},
+                       "the method and its parameters"),
+         "channel": obj(_channel_props(), "ChannelSettings fields (null: off)"),
+         "n_steps": _INT, "copies": _INT, "dim": _d(_INT, "elements per message"),
+         "clock": _d(_STR, "lockstep or realtime"), "step_ms": _NUM,
+         "truth": _d(_BOOL, "the environment publishes its ground truth"),
+         "links": arr(obj({"sender": _INT, "receiver": _INT,
+                           "message": _d(_INT, "index of the message the link carries")}),
+                      "the task's links")},
         ["episode", "seed"])),
     TOPIC_EPISODE_END: ("agentcomm.EpisodeEnd", _schema(
         "agentcomm.EpisodeEnd", "An episode ended: the task's scores and the measured load",
-        {"episode": _INT, "scores": {**_OBJ, "description": "performance and more, percent"},
-         "load": _OBJ}, ["episode", "scores"])),
+        {"episode": _INT, "scores": SCORES, "load": LOAD,
+         "result": obj(_result_props(), "the environment's whole result record")},
+        ["episode", "scores"])),
     TOPIC_TX: ("agentcomm.CopySent", _schema(
         "agentcomm.CopySent", "The channel's decision on one copy a sender put on a link",
         {**_COMMON, **_LINK,
          "event": {**_STR, "enum": list(TX_EVENTS)},
          "reason": {**_STR, "enum": ["in-flight", "loss", "bandwidth", "budget"]},
-         "n": {**_INT, "description": "elements the sender put in the copy"},
-         "kept": {**_INT, "description": "elements left after truncation"},
-         "bits": {**_INT, "description": "bits per element"},
-         "arrival": {**_INT, "description": "step of delivery, -1 if dropped"},
-         "delay": {**_INT, "description": "steps from send to delivery, -1 if dropped"},
+         "n": _d(_INT, "elements the sender put in the copy"),
+         "kept": _d(_INT, "elements left after truncation"),
+         "bits": _d(_INT, "bits per element"),
+         "arrival": _d(_INT, "step of delivery, -1 if dropped"),
+         "delay": _d(_INT, "steps from send to delivery, -1 if dropped"),
          "flags": _FLAGS},
         ["episode", "step", "link", "copy", "event", "reason"])),
     TOPIC_RX: ("agentcomm.Delivery", _schema(
         "agentcomm.Delivery", "What one link handed its receiver at a step",
         {**_COMMON, **_LINK,
          "event": {**_STR, "enum": list(RX_EVENTS)},
-         "send_step": {**_INT, "description": "step the handed copy was sent, -1 if none"},
-         "age": {**_INT, "description": "step - send_step"},
+         "send_step": _d(_INT, "step the handed copy was sent, -1 if none"),
+         "age": _d(_INT, "step - send_step"),
          "kept": _INT,
-         "arrived": {**_INT, "description": "copies due at this step"},
-         "discarded": {**_INT, "description": "arrivals superseded or thrown away (stale)"},
-         "corrupted": {**_INT, "description": "elements replaced by conflicting evidence"},
+         "arrived": _d(_INT, "copies due at this step"),
+         "discarded": _d(_INT, "arrivals superseded or thrown away (stale)"),
+         "corrupted": _d(_INT, "elements replaced by conflicting evidence"),
          "flags": _FLAGS},
         ["episode", "step", "link", "event"])),
     TOPIC_TRUTH: ("agentcomm.Truth", _schema(
-        "agentcomm.Truth", "The environment's ground truth at the start of a step",
-        {**_COMMON, "positions": {"type": "array"}, "targets": {"type": "array"},
-         "progress": {"type": "array"}, "objects": {"type": "array"},
-         "detections": {"type": "array"}, "team": {"type": "array"}},
+        "agentcomm.Truth", "The environment's ground truth after a step advanced the world",
+        {**_COMMON,
+         "agents": arr(obj({
+             "agent": _INT, "row": _d(_INT, "grid row"), "col": _d(_INT, "grid column"),
+             "progress": _d(_INT, "goals reached so far"),
+             "goal": _d(_INT, "cell of the goal it is on its way to, -1 when done"),
+             "goals": arr(_INT, "its goal cells (row * G + col), in order")}),
+             "NAV and SEARCH: each agent's position and progress"),
+         "objects": arr(_INT, "CP: cells holding an object"),
+         "team": arr(_INT, "CP: cells in the team's fused output"),
+         "detections": arr(obj({"agent": _INT, "cells": arr(_INT, "cells it detected")}),
+                           "CP: each agent's own detections of the step")},
         ["episode", "step"])),
 }
 
-#: foxglove.Event (https://docs.foxglove.dev/docs/sdk/schemas/event), JSON flavour.
-_TIME = {"type": "object", "properties": {"sec": _INT, "nsec": _INT}, "required": ["sec", "nsec"]}
-FOXGLOVE_EVENT = ("foxglove.Event", _schema(
-    "foxglove.Event", "A discrete event that occurred over a time range",
-    {"start_time": _TIME, "end_time": _TIME,
-     "metadata": {"type": "array", "items": {
-         "type": "object", "properties": {"key": _STR, "value": _STR},
-         "required": ["key", "value"]}}},
-    ["start_time", "end_time"]))
+#: Decoded view of a wire message: header, a summary of the payload, and the exact bytes.
+WIRE_SCHEMA = ("agentcomm.WireMessage", _schema(
+    "agentcomm.WireMessage",
+    "A message into or out of the proxy: its header, a payload summary, and the exact bytes",
+    {"key": _d(_STR, "Zenoh key"),
+     "kind": _d(_STR, "DATA, END_OF_STEP, CONTROL, ... (wire.md)"),
+     "episode": _INT, "sender": _INT, "receiver": _INT,
+     "link": _d(_STR, "SENDER:RECEIVER"),
+     "stamp": _d(_INT, "sender's step, mod 2^16"), "seq": _d(_INT, "per-link sequence"),
+     "copy": _INT, "encoding": _d(_STR, "F32, Q4, ... (DATA)"),
+     "body_len": _INT, "size": _d(_INT, "bytes on the wire"),
+     "values": obj({"n": _d(_INT, "elements"), "nonzero": _INT, "max": _NUM, "sum": _NUM,
+                    "argmax": _d(_INT, "index of the largest element (-1: all zero); a "
+                                       "directive's cell")}, "DATA: payload summary"),
+     "summary": _d(_STR, "one line: what the message says"),
+     "error": _d(_STR, "why the header or body did not decode (hostile input)"),
+     "raw": {"type": "string", "contentEncoding": "base64",
+             "description": "the exact wire bytes (replay --play publishes these)"}},
+    ["key", "raw"]))
 
+_TIME = obj({"sec": _INT, "nsec": _INT}, title="time")
+_DURATION = obj({"sec": _INT, "nsec": _INT}, title="duration")
+
+#: foxglove.Event (https://docs.foxglove.dev/docs/sdk/schemas/event), JSON flavour.
+FOXGLOVE_EVENT = ("foxglove.Event", obj(
+    {"timestamp": _d(_TIME, "time when the event occurred"),
+     "duration": _d(_DURATION, "duration of the event, from timestamp"),
+     "metadata": arr(obj({"key": _STR, "value": _STR}, title="foxglove.EventKeyValue"),
+                     "key-value metadata")},
+    "An event of interest in the data", title="foxglove.Event"))
 
 def schema_bytes(schema: dict[str, Any]) -> bytes:
     return json.dumps(schema, separators=(",", ":")).encode()

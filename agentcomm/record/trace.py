@@ -42,7 +42,8 @@ def episode_settings(task: Task, method: Method, channel: ChannelSettings) -> di
     return {"task": {"name": task.name, "settings": task.settings()},
             "method": {"name": method.name, "params": method.params()},
             "channel": channel.to_dict(), "n_steps": task.n_steps, "copies": method.copies,
-            "dim": task.dim, "links": [list(x) for x in task.topology.links]}
+            "dim": task.dim, "links": [{"sender": s, "receiver": r, "message": m}
+                                        for s, r, m in task.topology.links]}
 
 
 def truth_of(task: Task, world, obs, actions, e: int, step: int) -> dict[str, Any]:

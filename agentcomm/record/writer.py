@@ -33,6 +33,7 @@ from mcap.writer import CompressionType, Writer
 
 from agentcomm.channel import rules
 from agentcomm.record import schemas as S
+from agentcomm.record.twin import truth_record, wire_json
 from agentcomm.settings import ChannelSettings
 
 CHUNK_SIZE = 1 << 20
@@ -252,6 +253,7 @@ class Recorder:
         self._link_names: dict[tuple, list[str]] = {}
         self._wire_channels: dict[str, int] = {}
         self._wire_keys: dict[str, int] = {}
+        self._wire_schema: int | None = None
         self._seq: dict[int, int] = {}
         self._specs: dict[int, dict[str, Any]] = {}
         self._summary: dict[str, Any] = {}
@@ -445,7 +447,7 @@ class Recorder:
         return int((draws < ep.conflict_thr).sum())
 
     def on_truth(self, episode: int, step: int, truth: dict[str, Any]) -> None:
-        body = {"episode": int(episode), "step": int(step), **truth}
+        body = {**truth_record(truth), "episode": int(episode), "step": int(step)}
         self._put(self._channels[S.TOPIC_TRUTH], self._now(episode, step),
                   _dumps_plain(body).encode())
 
@@ -482,12 +484,16 @@ class Recorder:
                 with self._lock:
                     if self._closed:
                         return
+                    if self._wire_schema is None:
+                        name, schema = S.WIRE_SCHEMA
+                        self._wire_schema = self._writer.register_schema(
+                            name=name, encoding="jsonschema", data=S.schema_bytes(schema))
                     cid = self._writer.register_channel(
-                        topic=topic, message_encoding=S.WIRE_ENCODING, schema_id=0,
+                        topic=topic, message_encoding="json", schema_id=self._wire_schema,
                         metadata={"key": key})
                 self._wire_channels[topic] = cid
             self._wire_keys[key] = cid
-        self._put(cid, self._now(episode, step), bytes(payload))
+        self._put(cid, self._now(episode, step), wire_json(key, bytes(payload)))
 
     def _run_summary(self, start: dict[str, Any]) -> None:
         """Run-level facts gathered from the episode starts (written at close)."""

@@ -66,8 +66,8 @@ def test_cli_analyze_writes_foxglove_events(tmp_path, nav_loss):
         meta = {kv["key"]: kv["value"] for kv in ev["metadata"]}
         t = doc["tags"][0]
         assert meta["kind"] == t["kind"] and int(meta["episode"]) == t["episode"]
-        start = ev["start_time"]["sec"] * 10**9 + ev["start_time"]["nsec"]
-        end = ev["end_time"]["sec"] * 10**9 + ev["end_time"]["nsec"]
+        start = ev["timestamp"]["sec"] * 10**9 + ev["timestamp"]["nsec"]
+        end = start + ev["duration"]["sec"] * 10**9 + ev["duration"]["nsec"]
         assert end >= start == m.log_time
     assert tags_path(nav_loss).name == "nav-loss.tags.mcap"
 

@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import pytest
+from foxglove_check import check_file
 from typer.testing import CliRunner
 
 from agentcomm.cli import app
@@ -42,6 +43,8 @@ def test_up_records_by_default_and_the_file_replays(tmp_path):
         if method != "event":
             links = 12 if task == "cp" else 4
             assert len(ep.tx) == len(ep.truth) * links * copies
+    counts = check_file(path)  # every channel decodes in Foxglove, every task and method
+    assert sum(counts.values()) == rec.status.messages
     runner = CliRunner()
     res = runner.invoke(app, ["info", str(path)])
     assert res.exit_code == 0, res.output

@@ -55,7 +55,8 @@ def test_file_is_finished_indexed_and_foxglove_shaped(nav_loss):
             assert sch.name == name and sch.encoding == "jsonschema"
             assert json.loads(sch.data) == schema
         wire = [c for t, c in topics.items() if t.startswith(S.WIRE_PREFIX)]
-        assert wire and all(c.message_encoding == S.WIRE_ENCODING and c.schema_id == 0
+        assert wire and all(c.message_encoding == "json"
+                            and summary.schemas[c.schema_id].name == S.WIRE_SCHEMA[0]
                             for c in wire)
         assert any(m.name == S.RUN_METADATA for m in reader.iter_metadata())
 
@@ -64,7 +65,7 @@ def test_every_json_message_matches_its_schema(nav_loss):
     n = 0
     for m in messages(nav_loss):
         if m.encoding == "json":
-            _check(S.SCHEMAS[m.topic][1], m.json())
+            _check(S.WIRE_SCHEMA[1] if m.is_wire else S.SCHEMAS[m.topic][1], m.json())
             n += 1
     assert n > 1000
 
@@ -112,7 +113,8 @@ def test_raw_wire_bytes_decode_to_what_was_delivered(nav_loss):
     tx = [m for m in rec.wire if m.topic.startswith(S.WIRE_PREFIX + "tx/")]
     delivered = sum(1 for e in rec.episodes.values() for x in e.rx if x["event"] != "discarded")
     assert len(rx) == delivered and len(tx) == sum(len(e.tx) for e in rec.episodes.values())
-    m = decode_data(rx[0].data)
+    m = decode_data(rx[0].raw)
+    assert rx[0].json()["values"]["argmax"] == int(m.values.argmax())
     assert m.values.shape == (400,) and m.values.max() == 1.0  # a one-hot directive
     assert rx[0].channel_metadata["key"].startswith("agentcomm/inproc/rx/")
 

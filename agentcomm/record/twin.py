@@ -1,0 +1,197 @@
+"""Decoded JSON twins of what the recorder keeps: wire messages and ground truth.
+
+A wire message is recorded as one JSON object on ``/agentcomm/wire/<dir>/<node>``: its header
+fields, a summary of its payload (element count, non-zeros, peak and its index: the cell of a
+directive), a one-line ``summary``, and the exact bytes in ``raw`` (base64, which Foxglove
+decodes to a byte array), so Foxglove shows every channel and ``replay --play`` still
+publishes the bytes the proxy put.  Recordings of format 1 kept the bytes on channels of
+encoding ``agentcomm-wire``; :func:`raw_bytes` reads both.
+
+Ground truth is recorded as objects (``agents[k].row``, ``.progress``, ...), not as arrays of
+arrays, which Foxglove's schema reader refuses; :func:`legacy_truth` turns a record back into
+the ``pos``/``progress``/``goals`` arrays the environment publishes.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from agentcomm.record import schemas as S
+from agentcomm.wire import (
+    HEADER_SIZE,
+    Header,
+    Kind,
+    WireError,
+    decode_control,
+    decode_data,
+    decode_payload,
+)
+
+_dumps = json.JSONEncoder(separators=(",", ":"), ensure_ascii=True).encode
+
+
+def _body_summary(body: dict[str, Any]) -> str:
+    keys = ", ".join(str(k) for k in list(body)[:8])
+    t = body.get("t")
+    return (f"t={t} " if isinstance(t, int) else "") + f"{{{keys}}}"
+
+
+def wire_record(key: str, payload: bytes) -> dict[str, Any]:
+    """The JSON twin of one wire message (never raises: hostile bytes get ``error``)."""
+    out: dict[str, Any] = {"key": key, "size": len(payload)}
+    try:
+        h = Header.unpack(payload)
+    except WireError as exc:
+        out["error"] = str(exc)
+        out["summary"] = f"undecodable ({len(payload)} bytes)"
+    else:
+        out.update(kind=h.kind.name, episode=h.episode, sender=h.sender, receiver=h.receiver,
+                   link=S.link_name(h.sender, h.receiver), stamp=h.stamp, seq=h.seq,
+                   copy=h.copy, encoding=h.encoding.name, body_len=h.body_len)
+        try:
+            if h.kind is Kind.DATA:
+                v = decode_data(payload).values
+                n, nz, peak, total, arg = _stats(v)
+                out["values"] = {"n": n, "nonzero": nz, "max": peak, "sum": total,
+                                 "argmax": arg}
+                out["summary"] = _summary(h.copy, h.stamp, n, h.encoding.name, peak, arg)
+            else:
+                _, body = decode_control(payload)
+                out["summary"] = f"{h.kind.name} " + _body_summary(body)
+        except WireError as exc:
+            out["error"] = str(exc)
+            out["summary"] = f"{h.kind.name} with an undecodable body"
+    out["raw"] = base64.b64encode(payload).decode("ascii")
+    return out
+
+
+def _stats(v: np.ndarray) -> tuple[int, int, float | None, float | None, int]:
+    n = int(v.size)
+    if not n:
+        return 0, 0, 0.0, 0.0, -1
+    arg = int(v.argmax())
+    peak, total = float(v[arg]), float(v.sum())
+    if not (np.isfinite(peak) and np.isfinite(total)):  # hostile NaN/inf: JSON has no such
+        return n, int(np.count_nonzero(v)), None, None, -1
+    return n, int(np.count_nonzero(v)), peak, total, arg if peak > 0 else -1
+
+
+_PEAK = "copy %d of step %d: %d x %s, peak %g at %d"
+_ZERO = "copy %d of step %d: %d x %s, all zero"
+
+
+def _summary(copy: int, stamp: int, n: int, enc: str, peak: float | None, arg: int) -> str:
+    if arg >= 0:
+        return _PEAK % (copy, stamp, n, enc, peak, arg)
+    return _ZERO % (copy, stamp, n, enc)
+
+
+# The common case (a DATA copy that decodes, finite values) formatted from a template: the
+# recorder writes one per message in and out of the proxy.
+_DATA = ('{"key":%s,"size":%d,"kind":"DATA","episode":%d,"sender":%d,"receiver":%d,'
+         '"link":"%s","stamp":%d,"seq":%d,"copy":%d,"encoding":"%s","body_len":%d,'
+         '"values":{"n":%d,"nonzero":%d,"max":%r,"sum":%r,"argmax":%d},"summary":"%s",'
+         '"raw":"%s"}')
+_names: dict[tuple[int, int], str] = {}
+
+
+def _fast_values(h: Header, payload: bytes) -> np.ndarray | None:
+    """The values of a DATA copy without decode_data's canonical-form checks (the proxy
+    checked what came in, and what it sends is its own); None if anything looks off, and the
+    checking path then says what."""
+    try:
+        body = msgpack.unpackb(memoryview(payload)[HEADER_SIZE:])
+        return decode_payload(body["p"], int(body["n"]), h.encoding)
+    except Exception:  # noqa: BLE001 - any oddity: the checking path reports it
+        return None
+
+
+def wire_json(key: str, payload: bytes) -> bytes:
+    try:
+        h = Header.unpack(payload)
+        v = _fast_values(h, payload) if h.kind is Kind.DATA else None
+        if v is not None:
+            n, nz, peak, total, arg = _stats(v)
+            if peak is not None:
+                link = _names.get((h.sender, h.receiver))
+                if link is None:
+                    link = _names.setdefault((h.sender, h.receiver),
+                                             S.link_name(h.sender, h.receiver))
+                return (_DATA % (
+                    _dumps(key), len(payload), h.episode, h.sender, h.receiver, link, h.stamp,
+                    h.seq, h.copy, h.encoding.name, h.body_len, n, nz, peak, total, arg,
+                    _summary(h.copy, h.stamp, n, h.encoding.name, peak, arg),
+                    base64.b64encode(payload).decode("ascii"))).encode()
+    except WireError:
+        pass
+    return _dumps(wire_record(key, payload)).encode()
+
+
+def raw_bytes(encoding: str, data: bytes) -> bytes:
+    """The exact wire bytes of a recorded wire message, whichever format recorded it."""
+    if encoding != "json":
+        return data  # format 1: the bytes themselves
+    return base64.b64decode(json.loads(data)["raw"])
+
+
+# --- ground truth -------------------------------------------------------------------------------
+
+def truth_record(body: dict[str, Any]) -> dict[str, Any]:
+    """The environment's truth body (``pos``, ``progress``, ``goals``, ``objects``, ``team``,
+    ``detections``) -> the recorded form (``agents``, ``objects``, ``team``, ``detections``).
+    Keys of neither form are kept as they are."""
+    out: dict[str, Any] = {}
+    rest = dict(body)
+    pos = rest.pop("pos", None)
+    prog = rest.pop("progress", None)
+    goals = rest.pop("goals", None)
+    if pos is not None:
+        agents = []
+        for k, p in enumerate(_plain(pos)):
+            a: dict[str, Any] = {"agent": k, "row": int(p[0]), "col": int(p[1])}
+            if prog is not None:
+                a["progress"] = int(_plain(prog)[k])
+            if goals is not None:
+                g = [int(x) for x in _plain(goals)[k]]
+                a["goals"] = g
+                if prog is not None:
+                    a["goal"] = g[a["progress"]] if a["progress"] < len(g) else -1
+            agents.append(a)
+        out["agents"] = agents
+    det = rest.pop("detections", None)
+    for k in ("objects", "team"):
+        if k in rest:
+            out[k] = [int(x) for x in _plain(rest.pop(k))]
+    if det is not None:
+        out["detections"] = [{"agent": k, "cells": [int(x) for x in cells]}
+                             for k, cells in enumerate(_plain(det))]
+    out.update(rest)
+    return out
+
+
+def legacy_truth(obj: dict[str, Any]) -> dict[str, Any]:
+    """A recorded truth record (either form) -> the environment's form."""
+    if "agents" not in obj and not (isinstance(obj.get("detections"), list) and obj[
+            "detections"] and isinstance(obj["detections"][0], dict)):
+        return obj
+    out = {k: v for k, v in obj.items() if k not in ("agents", "detections")}
+    agents = obj.get("agents")
+    if agents is not None:
+        out["pos"] = [[a["row"], a["col"]] for a in agents]
+        if all("progress" in a for a in agents):
+            out["progress"] = [a["progress"] for a in agents]
+        if all("goals" in a for a in agents):
+            out["goals"] = [a["goals"] for a in agents]
+    det = obj.get("detections")
+    if det is not None:
+        out["detections"] = [d["cells"] if isinstance(d, dict) else d for d in det]
+    return out
+
+
+def _plain(x: Any) -> Any:
+    return x.tolist() if isinstance(x, np.ndarray) else x

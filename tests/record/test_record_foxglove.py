@@ -1,0 +1,77 @@
+"""Every channel of a recording decodes in Foxglove: a checker of the rules of Foxglove's
+JSON-schema reader (tests/support/foxglove_check.py) over every message of real recordings."""
+
+from __future__ import annotations
+
+import pytest
+from foxglove_check import SchemaRejected, check_file, parse_schema
+from recordings import record
+
+from agentcomm.record import schemas as S
+from agentcomm.record.reader import Recording
+from agentcomm.settings import ChannelSettings as C
+from agentcomm.wire import decode_data
+
+
+@pytest.mark.parametrize("schema", [
+    {"type": "object", "properties": {"task": {"type": "object"}}},           # no properties
+    {"type": "object", "properties": {"pos": {"type": "array"}}},             # no items
+    {"type": "object", "properties": {"pos": {"type": "array", "items": {
+        "type": "array", "items": {"type": "integer"}}}}},                    # array of arrays
+    {"type": "object", "properties": {"burst": {"type": ["number", "null"]}}},  # type list
+    {"type": "object", "properties": {"x": {"oneOf": [{"const": "a"}]}}},     # string enum
+    {"type": "array", "items": {"type": "integer"}},                          # root not object
+])
+def test_the_checker_refuses_what_foxglove_refuses(schema):
+    with pytest.raises(SchemaRejected):
+        parse_schema(schema)
+
+
+def test_every_schema_we_write_is_readable():
+    for name, schema in [*S.SCHEMAS.values(), S.WIRE_SCHEMA, S.FOXGLOVE_EVENT]:
+        parse_schema(schema, name)
+
+
+@pytest.mark.parametrize(("task", "method", "channel"), [
+    ("nav", "resilient", C(loss=0.5, latency_ms=80.0, budget=1.0)),
+    ("search", "compressed", C(bandwidth=0.9, stale_steps=3)),
+    ("cp", "full", C(conflict=0.2, async_steps=2)),
+])
+def test_every_channel_of_a_recording_decodes(tmp_path, task, method, channel):
+    path = record(tmp_path / "r.mcap", task, method, channel, episodes=2)
+    counts = check_file(path)
+    assert {S.TOPIC_EPISODE_START, S.TOPIC_EPISODE_END, S.TOPIC_TX, S.TOPIC_RX,
+            S.TOPIC_TRUTH} <= set(counts)
+    assert any(t.startswith(S.WIRE_PREFIX + "rx/") for t in counts)
+    assert any(t.startswith(S.WIRE_PREFIX + "tx/") for t in counts)
+
+
+def test_wire_twins_keep_the_exact_bytes(tmp_path):
+    path = record(tmp_path / "r.mcap", "nav", "full", C(loss=0.3), episodes=1)
+    rec = Recording.load(path, wire=True)
+    rx = [m for m in rec.wire if m.topic.startswith(S.WIRE_PREFIX + "rx/")]
+    assert rx
+    for m in rx[:50]:
+        twin = m.json()
+        if twin["kind"] != "DATA":
+            continue
+        dm = decode_data(m.raw)  # the bytes decode as the proxy sent them
+        h = dm.header
+        assert (twin["sender"], twin["receiver"], twin["stamp"], twin["copy"],
+                twin["episode"]) == (h.sender, h.receiver, h.stamp, h.copy, h.episode)
+        assert twin["values"]["n"] == dm.values.size == 400
+        assert twin["values"]["argmax"] == int(dm.values.argmax())
+        assert twin["size"] == len(m.raw)
+
+
+def test_truth_names_match_the_schema(tmp_path):
+    path = record(tmp_path / "r.mcap", "nav", "full", C(), episodes=1)
+    from agentcomm.record.reader import messages
+    first = next(m.json() for m in messages(path, {S.TOPIC_TRUTH}))
+    assert set(first) <= set(S.SCHEMAS[S.TOPIC_TRUTH][1]["properties"])
+    a = first["agents"][0]
+    assert set(a) == {"agent", "row", "col", "progress", "goal", "goals"}
+    # and the reader still gives the environment's arrays
+    rec = Recording.load(path)
+    row = rec.episodes[0].truth[0]
+    assert row["pos"][0] == [a["row"], a["col"]] and row["goals"][0] == a["goals"]
