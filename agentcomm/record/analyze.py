@@ -21,6 +21,7 @@ from mcap.writer import CompressionType, Writer
 
 from agentcomm import failures
 from agentcomm.record import schemas as S
+from agentcomm.record.foxglove import LOG, WARNING
 from agentcomm.record.reader import Recording
 from agentcomm.record.replay import replay
 
@@ -126,7 +127,8 @@ def _stamp(ns: int) -> dict[str, int]:
 
 
 def write_tags(rec: Recording, analysis: Analysis, out: str | Path) -> Path:
-    """The tags as foxglove.Event messages on /agentcomm/tags, timed by the recorded steps."""
+    """The tags as foxglove.Event messages on /agentcomm/tags and foxglove.Log messages on
+    /agentcomm/log (Foxglove's log panel), each at the recorded time of its first step."""
     out = Path(out)
     with open(out, "wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD)
@@ -134,6 +136,9 @@ def write_tags(rec: Recording, analysis: Analysis, out: str | Path) -> Path:
         name, schema = S.FOXGLOVE_EVENT
         sid = w.register_schema(name, "jsonschema", S.schema_bytes(schema))
         cid = w.register_channel(S.TOPIC_TAGS, "json", sid)
+        lname, lschema = LOG
+        log_cid = w.register_channel(S.TOPIC_LOG, "json", w.register_schema(
+            lname, "jsonschema", S.schema_bytes(lschema)))
         w.add_metadata("agentcomm.analyze", {"source": str(rec.path),
                                              "tags": str(len(analysis.tags))})
         for seq, t in enumerate(analysis.tags):
@@ -147,5 +152,13 @@ def write_tags(rec: Recording, analysis: Analysis, out: str | Path) -> Path:
             body = {"timestamp": _stamp(t0), "duration": _stamp(max(t1 - t0, 0)),
                     "metadata": [{"key": k, "value": str(v)} for k, v in meta.items()]}
             w.add_message(cid, t0, json.dumps(body).encode(), t0, seq)
+            who = "team" if t.agent < 0 else f"agent {t.agent}"
+            evidence = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
+                                 for k, v in t.evidence.items())
+            line = {"timestamp": _stamp(t0), "level": WARNING, "name": f"episode {t.episode}",
+                    "message": f"{t.kind}: {who}, steps {t.first_step}-{t.last_step}"
+                               + (f" ({evidence})" if evidence else ""),
+                    "file": t.kind, "line": t.first_step}
+            w.add_message(log_cid, t0, json.dumps(line).encode(), t0, seq)
         w.finish()
     return out

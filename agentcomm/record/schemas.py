@@ -31,6 +31,8 @@ TOPIC_TX = "/agentcomm/channel/tx"
 TOPIC_RX = "/agentcomm/channel/rx"
 TOPIC_TRUTH = "/agentcomm/env/truth"
 TOPIC_TAGS = "/agentcomm/tags"
+TOPIC_SCENE = "/agentcomm/scene"  # foxglove.SceneUpdate per step (agentcomm.record.scene)
+TOPIC_LOG = "/agentcomm/log"  # foxglove.Log: failure tags at the step they start
 WIRE_PREFIX = "/agentcomm/wire/"
 WIRE_ENCODING = "agentcomm-wire"  # format 1 wire channels: header || msgpack body, docs/wire.md
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 import platform
 import struct
@@ -33,9 +34,12 @@ from mcap.writer import CompressionType, Writer
 
 from agentcomm.channel import rules
 from agentcomm.record import schemas as S
-from agentcomm.record.twin import truth_record, wire_json
+from agentcomm.record.foxglove import SCENE_UPDATE
+from agentcomm.record.scene import Scene, link_outcome, scene_update
+from agentcomm.record.twin import legacy_truth, truth_record, wire_json
 from agentcomm.settings import ChannelSettings
 
+log = logging.getLogger(__name__)
 CHUNK_SIZE = 1 << 20
 #: Fields of a result record that are task scores (the rest is load and labels).
 SCORE_KEYS = ("performance", "precision", "recall")
@@ -214,6 +218,38 @@ class _Episode:
     seed: int
     channel: ChannelSettings | None
     conflict_thr: int = 0
+    scene: Scene | None = None
+    #: What each link did at step ``tx_step`` / ``rx_step`` (for the scene), per link index.
+    tx_step: int = -1
+    tx_flags: tuple = ()
+    rx_step: int = -1
+    rx_flags: tuple = ()
+
+    def outcomes(self, step: int, links) -> tuple[dict[tuple[int, int], str], dict[int, int]]:
+        """Per (sender, receiver): one of scene.OUTCOMES at ``step``; receiver -> the
+        directive cell a link handed it (directed tasks)."""
+        n = len(links)
+        no = [False] * n
+        dropped, truncated, flying = self.tx_flags if self.tx_step == step else (no, no, no)
+        present, stale, corrupted, cells, discarded = (
+            self.rx_flags if self.rx_step == step else (no, no, no, [-1] * n, no))
+        out, handed = {}, {}
+        for li, (s, r, _) in enumerate(links):
+            out[(s, r)] = link_outcome(dropped[li], truncated[li], flying[li], present[li],
+                                       stale[li], corrupted[li], discarded[li])
+            if present[li] and cells[li] >= 0:
+                handed[r] = cells[li]
+        return out, handed
+
+
+def _directive_cells(content: Any, present: np.ndarray) -> list[int]:
+    """Per link: the cell a handed one-hot directive points to (peak >= 0.5), else -1."""
+    c = _row(content, 2)
+    if c.ndim != 2 or not c.shape[1]:
+        return [-1] * len(present)
+    arg = c.argmax(axis=1)
+    peak = c[np.arange(len(arg)), arg]
+    return np.where(present & (peak >= 0.5), arg, -1).tolist()
 
 
 def _row(a: Any, ndim: int) -> np.ndarray:
@@ -234,7 +270,8 @@ class Recorder:
 
     def __init__(self, path: str | Path, *, run: dict[str, Any] | None = None,
                  chunk_size: int = CHUNK_SIZE, flush_interval: float = FLUSH_INTERVAL,
-                 clock: Callable[[int, int], int] | None = None, raw: bool = True) -> None:
+                 clock: Callable[[int, int], int] | None = None, raw: bool = True,
+                 scene: bool = True) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
@@ -261,7 +298,9 @@ class Recorder:
         w = self._writer
         w.start(profile=S.PROFILE, library=f"agentcomm {package_versions().get('agentcomm', '')}")
         self._channels: dict[str, int] = {}
-        for topic, (name, schema) in S.SCHEMAS.items():
+        for topic, (name, schema) in {**S.SCHEMAS, S.TOPIC_SCENE: SCENE_UPDATE}.items():
+            if topic == S.TOPIC_SCENE and not scene:
+                continue
             sid = w.register_schema(name=name, encoding="jsonschema", data=S.schema_bytes(schema))
             self._channels[topic] = w.register_channel(topic=topic, message_encoding="json",
                                                        schema_id=sid)
@@ -357,6 +396,11 @@ class Recorder:
         body = {"episode": int(episode), "seed": int(seed), **_settings_dict(settings or {})}
         self._run_summary(body)
         self._json(S.TOPIC_EPISODE_START, self._now(episode, START_STEP), body)
+        if S.TOPIC_SCENE in self._channels and isinstance(body.get("task"), dict):
+            try:
+                ep.scene = Scene(body)
+            except (ValueError, TypeError, KeyError) as exc:  # a task we cannot rebuild
+                log.warning("no scene for episode %s: %s", episode, exc)
 
     # Hot path: a JSON object per copy, formatted from a template (the fields are ints and
     # names of our own making), appended under one lock per call.
@@ -373,6 +417,14 @@ class Recorder:
         if not li_.size:
             return
         idx = (li_, c_)
+        ep = self._episodes.get(int(episode))
+        if ep is not None and ep.scene is not None:
+            kept, n, arrival = _row(tx.kept, 2), _row(tx.n, 2), _row(tx.arrival, 2)
+            fly = reason == rules.IN_FLIGHT
+            ep.tx_step = int(step)
+            ep.tx_flags = (((reason != rules.NOT_SENT) & ~fly).any(axis=1).tolist(),
+                           (fly & (kept < n)).any(axis=1).tolist(),
+                           (fly & (arrival > step)).any(axis=1).tolist())
         rs, ks = reason[idx].tolist(), _row(tx.kept, 2)[idx].tolist()
         ns, bs = _row(tx.n, 2)[idx].tolist(), _row(tx.bits, 2)[idx].tolist()
         arr = _row(tx.arrival, 2)[idx].tolist()
@@ -413,6 +465,10 @@ class Recorder:
         conflict = ep is not None and ep.conflict_thr
         dim = int(np.asarray(delivery.content).shape[-1])
         episode, step = int(episode), int(step)
+        scene = ep is not None and ep.scene is not None
+        if scene:
+            n_links = len(links)
+            corrupt_of = [False] * n_links
         out = []
         for li, p, a, stale, ss, c, k, d in zip(rows.tolist(), ps, ar, st, ss_, cp_, ks, ds,
                                                 strict=True):
@@ -426,6 +482,8 @@ class Recorder:
                     corrupted = self._corrupted(ep, topology, li, ss, c, k, dim)
                     if corrupted:
                         flags.append('"corrupted"')
+                        if scene:
+                            corrupt_of[li] = True
                 if d > 0:
                     flags.append('"superseded"')
             else:
@@ -435,6 +493,11 @@ class Recorder:
                 episode, step, names[li], s, rcv, c, event, ss, step - ss if p else -1, k, a,
                 d, corrupted, ",".join(flags))).encode())
         self._put_many(self._channels[S.TOPIC_RX], self._now(episode, step), out)
+        if scene:
+            ep.rx_step = step
+            ep.rx_flags = (present.tolist(), _row(delivery.stale, 1).tolist(), corrupt_of,
+                           _directive_cells(delivery.content, present),
+                           (~present & (arrived > 0)).tolist())
 
     @staticmethod
     def _corrupted(ep: _Episode, topology, li: int, send_step: int, copy: int, kept: int,
@@ -448,8 +511,16 @@ class Recorder:
 
     def on_truth(self, episode: int, step: int, truth: dict[str, Any]) -> None:
         body = {**truth_record(truth), "episode": int(episode), "step": int(step)}
-        self._put(self._channels[S.TOPIC_TRUTH], self._now(episode, step),
-                  _dumps_plain(body).encode())
+        now = self._now(episode, step)
+        self._put(self._channels[S.TOPIC_TRUTH], now, _dumps_plain(body).encode())
+        ep = self._episodes.get(int(episode))
+        if ep is not None and ep.scene is not None:
+            outcomes, handed = ep.outcomes(int(step), ep.scene.task.topology.links)
+            if ep.scene.name == "cp":  # detection grids, not directives
+                handed = {}
+            frame = ep.scene.frame(int(step), legacy_truth(body), outcomes, handed)
+            self._put(self._channels[S.TOPIC_SCENE], now,
+                      _dumps_plain(scene_update(frame, now)).encode())
 
     def on_episode_end(self, episode: int, data: dict[str, Any] | None = None,
                        load: Any = None) -> None:

@@ -58,7 +58,7 @@ def test_cli_analyze_writes_foxglove_events(tmp_path, nav_loss):
                                                        "graceful_isolation"}
     with open(out, "rb") as f:
         r = make_reader(f)
-        msgs = list(r.iter_messages())
+        msgs = list(r.iter_messages(topics=["/agentcomm/tags"]))
         assert len(msgs) == len(doc["tags"])
         schema, channel, m = msgs[0]
         assert schema.name == "foxglove.Event" and channel.message_encoding == "json"

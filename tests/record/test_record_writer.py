@@ -64,7 +64,7 @@ def test_file_is_finished_indexed_and_foxglove_shaped(nav_loss):
 def test_every_json_message_matches_its_schema(nav_loss):
     n = 0
     for m in messages(nav_loss):
-        if m.encoding == "json":
+        if m.encoding == "json" and m.topic != S.TOPIC_SCENE:  # foxglove_check covers it
             _check(S.WIRE_SCHEMA[1] if m.is_wire else S.SCHEMAS[m.topic][1], m.json())
             n += 1
     assert n > 1000

@@ -1,0 +1,450 @@
+"""The world of one step as a ``foxglove.SceneUpdate`` (Foxglove's 3D panel) and as a picture.
+
+:class:`Scene` rebuilds from an episode's start record (task, settings, seed, links) what the
+recording does not carry (SEARCH's hidden targets, CP's detections when the networked
+environment did not publish them: both are pure functions of the seed) and turns each step's
+ground truth and what the channel did on each link into one :class:`Frame`: the grid, agents,
+their goals and current goal, the directive a link handed this step, targets found, CP
+objects, detections and team output, and the links coloured by outcome.  :func:`scene_update`
+writes a frame as a SceneUpdate (JSON), :func:`draw` as a matplotlib image of the same scene
+(docs/foxglove.md shows them side by side).
+
+Coordinates: cell (row, col) is the unit square centred at x = col + 0.5, y = G - row - 0.5
+(row 0 at the top seen from above, +z up); the coordinator stands left of the grid.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from agentcomm.record.foxglove import stamp
+from agentcomm.wire import COORDINATOR
+
+#: What a link did in a step, worst news last: the colour of its line.
+OUTCOMES = ("idle", "in-flight", "delivered", "truncated", "dropped", "stale", "corrupted")
+COLOURS: dict[str, tuple[float, float, float, float]] = {
+    "idle": (0.6, 0.6, 0.6, 0.25),
+    "in-flight": (0.95, 0.8, 0.1, 0.9),      # sent, arrives at a later step
+    "delivered": (0.15, 0.75, 0.25, 1.0),
+    "truncated": (1.0, 0.55, 0.0, 1.0),      # handed, but cut by bandwidth or budget
+    "dropped": (0.9, 0.1, 0.1, 1.0),         # lost, or dropped for bandwidth or budget
+    "stale": (0.55, 0.35, 0.85, 1.0),        # stale memory repeated an old copy
+    "corrupted": (1.0, 0.1, 0.8, 1.0),       # conflicting evidence changed elements
+}
+#: Agents in colours the link outcomes do not use (no reds, greens, yellows or purples).
+AGENT_COLOURS = [(0.25, 0.55, 1.0), (0.0, 0.85, 0.9), (0.95, 0.95, 0.85), (0.72, 0.5, 0.3),
+                 (0.6, 0.75, 1.0), (0.25, 0.65, 0.6), (0.85, 0.75, 0.6), (0.5, 0.55, 0.7)]
+FRAME_ID = "world"
+
+
+def agent_colour(k: int) -> tuple[float, float, float]:
+    return AGENT_COLOURS[k % len(AGENT_COLOURS)]
+
+
+def link_outcome(dropped: bool, truncated: bool, in_flight: bool, handed: bool, stale: bool,
+                 corrupted: bool, discarded: bool = False) -> str:
+    """One link's step in one word: what the receiver got, else what became of the copy
+    (``discarded``: arrivals stale memory threw away with nothing handed, shown as stale)."""
+    if handed:
+        if corrupted:
+            return "corrupted"
+        if stale:
+            return "stale"
+        return "truncated" if truncated else "delivered"
+    if discarded:
+        return "stale"
+    if dropped:
+        return "dropped"
+    return "in-flight" if in_flight else "idle"
+
+
+@dataclass
+class Frame:
+    """Everything drawn for one step (plain data: the SceneUpdate and the picture use it)."""
+
+    step: int
+    g: int
+    task: str
+    nodes: dict[int, tuple[float, float]]          # node id -> (x, y)
+    agents: list[dict[str, Any]] = field(default_factory=list)
+    links: list[tuple[int, int, str]] = field(default_factory=list)  # sender, receiver, outcome
+    handed: dict[int, int] = field(default_factory=dict)  # receiver -> directive cell handed
+    targets: list[tuple[int, bool]] = field(default_factory=list)     # SEARCH: cell, found
+    objects: list[int] = field(default_factory=list)                 # CP
+    team: list[int] = field(default_factory=list)
+    detections: dict[int, list[int]] = field(default_factory=dict)
+    zones: int = 0
+    title: str = ""
+
+
+class Scene:
+    """Frames of one episode, from its start record (``task``, ``seed``, ``links``)."""
+
+    def __init__(self, start: dict[str, Any]) -> None:
+        from agentcomm.tasks import make_task
+
+        t = start["task"]
+        self.task = make_task(t["name"], **t.get("settings", {}))
+        self.name = t["name"]
+        self.seed = int(start["seed"])
+        self.g = int(getattr(self.task, "g", 20))
+        self.links = [(s, r) for s, r, _ in self.task.topology.links]
+        self.title = (f"episode {start.get('episode', '?')} · {self.name} / "
+                      f"{(start.get('method') or {}).get('name', '?')}")
+        world = self.task.reset(np.array([self.seed]))
+        self._world = world
+        self.targets = (np.flatnonzero(world["targets"][0]).tolist()
+                        if "targets" in world.arrays else [])
+        self.visited: set[int] = set()
+        if "pos" in world.arrays:
+            self._visit(world["pos"][0].tolist())
+        self.zone = getattr(self.task, "zone_size", 0)
+        n = self.task.n_agents
+        if self.name == "cp":  # static sensors: the centre of each one's quadrant
+            h = self.g / 2
+            self.home = {k: ((k % 2) * h + h / 2, self.g - ((k % 4) // 2) * h - h / 2)
+                         for k in range(n)}
+        else:
+            self.home = {}
+        self.coordinator = (-2.0, self.g / 2)
+
+    def _visit(self, pos: list[list[int]]) -> None:
+        for r, c in pos:
+            self.visited.add(int(r) * self.g + int(c))
+
+    def xy(self, cell: int) -> tuple[float, float]:
+        r, c = divmod(int(cell), self.g)
+        return c + 0.5, self.g - r - 0.5
+
+    def frame(self, step: int, truth: dict[str, Any], outcomes: dict[tuple[int, int], str],
+              handed: dict[int, int] | None = None) -> Frame:
+        """``truth`` in the environment's form (pos, progress, goals / objects, team,
+        detections); ``outcomes[(sender, receiver)]`` one of :data:`OUTCOMES`."""
+        f = Frame(step, self.g, self.name, {COORDINATOR: self.coordinator},
+                  handed=dict(handed or {}), title=f"{self.title} · step {step}")
+        pos = truth.get("pos")
+        if pos is not None:
+            self._visit(pos)
+            prog = truth.get("progress") or [0] * len(pos)
+            goals = truth.get("goals") or [[] for _ in pos]
+            for k, (r, c) in enumerate(pos):
+                x, y = c + 0.5, self.g - r - 0.5
+                f.nodes[k] = (x, y)
+                p = int(prog[k])
+                gl = [int(v) for v in goals[k]]
+                f.agents.append({"agent": k, "x": x, "y": y, "progress": p, "goals": gl,
+                                 "goal": gl[p] if p < len(gl) else -1})
+        else:
+            for k, (x, y) in self.home.items():
+                f.nodes[k] = (x, y)
+                f.agents.append({"agent": k, "x": x, "y": y, "progress": 0, "goals": [],
+                                 "goal": -1})
+        f.links = [(s, r, outcomes.get((s, r), "idle")) for s, r in self.links]
+        f.targets = [(c, c in self.visited) for c in self.targets]
+        f.zones = self.zone
+        if "objects" in truth:
+            f.objects = [int(c) for c in truth["objects"]]
+            f.team = [int(c) for c in truth.get("team", [])]
+            det = truth.get("detections")
+            if det is None and 0 <= step < self.task.n_steps:
+                obs = self.task.observe(self._world, step)[0]
+                det = [np.flatnonzero(o >= 0.5).tolist() for o in obs]
+            f.detections = {k: [int(c) for c in d] for k, d in enumerate(det or [])}
+        return f
+
+
+# --- SceneUpdate ------------------------------------------------------------------------------
+
+_Q = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+
+
+def _pose(x: float, y: float, z: float = 0.0) -> dict[str, Any]:
+    return {"position": {"x": x, "y": y, "z": z}, "orientation": _Q}
+
+
+def _rgba(c: tuple[float, ...], a: float | None = None) -> dict[str, float]:
+    return {"r": c[0], "g": c[1], "b": c[2], "a": c[3] if a is None and len(c) > 3 else
+            (1.0 if a is None else a)}
+
+
+def _p(x: float, y: float, z: float = 0.0) -> dict[str, float]:
+    return {"x": x, "y": y, "z": z}
+
+
+def _entity(eid: str, ns: int, **prims: list) -> dict[str, Any]:
+    e: dict[str, Any] = {"timestamp": stamp(ns), "frame_id": FRAME_ID, "id": eid,
+                         "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
+                         "metadata": []}
+    for k in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts",
+              "models"):
+        e[k] = prims.get(k, [])
+    return e
+
+
+def _line(points: list[dict], colour: tuple[float, ...], thickness: float,
+          kind: int = 2) -> dict[str, Any]:
+    return {"type": kind, "pose": _pose(0, 0), "thickness": thickness,
+            "scale_invariant": False, "points": points, "color": _rgba(colour), "colors": [],
+            "indices": []}
+
+
+def _text(x: float, y: float, z: float, text: str, size: float = 0.6,
+          colour: tuple[float, ...] = (1, 1, 1, 1)) -> dict[str, Any]:
+    return {"pose": _pose(x, y, z), "billboard": True, "font_size": size,
+            "scale_invariant": False, "color": _rgba(colour), "text": text}
+
+
+def _cube(x: float, y: float, z: float, sx: float, sz: float,
+          colour: tuple[float, ...]) -> dict[str, Any]:
+    return {"pose": _pose(x, y, z), "size": _p(sx, sx, sz), "color": _rgba(colour)}
+
+
+def link_ends(f: Frame, s: int, r: int) -> tuple[tuple[float, float], tuple[float, float]]:
+    """A link's line, moved a little sideways so the two directions of a pair both show."""
+    (x0, y0), (x1, y1) = f.nodes.get(s, (0, 0)), f.nodes.get(r, (0, 0))
+    dx, dy = x1 - x0, y1 - y0
+    n = max((dx * dx + dy * dy) ** 0.5, 1e-9)
+    off = 0.15
+    ox, oy = -dy / n * off, dx / n * off
+    shrink = min(0.45, n / 3) / n
+    return ((x0 + dx * shrink + ox, y0 + dy * shrink + oy),
+            (x1 - dx * shrink + ox, y1 - dy * shrink + oy))
+
+
+def scene_update(f: Frame, ns: int) -> dict[str, Any]:
+    """One frame as a foxglove.SceneUpdate message (JSON)."""
+    g = f.g
+    xy = _cell_xy(g)
+    ents = []
+    grid = []
+    for i in range(g + 1):
+        grid += [_p(i, 0), _p(i, g), _p(0, i), _p(g, i)]
+    lines = [_line(grid, (0.5, 0.5, 0.5, 0.35), 0.02)]
+    if f.zones:
+        zl = []
+        for i in range(0, g + 1, f.zones):
+            zl += [_p(i, 0, 0.01), _p(i, g, 0.01), _p(0, i, 0.01), _p(g, i, 0.01)]
+        lines.append(_line(zl, (0.8, 0.8, 0.8, 0.7), 0.06))
+    ents.append(_entity("grid", ns, lines=lines, texts=[_text(g / 2, g + 1.2, 0, f.title, 0.8)]))
+
+    if f.targets:
+        ents.append(_entity("targets", ns, cubes=[
+            _cube(*xy(c), 0.1, 0.5, 0.2, (1.0, 0.84, 0.0, 1.0) if found else
+                  (0.6, 0.6, 0.6, 0.5)) for c, found in f.targets]))
+    if f.objects or f.team:
+        occ = set(f.objects)
+        cubes = [_cube(*xy(c), 0.05, 0.9, 0.1, (0.45, 0.45, 0.45, 0.6)) for c in sorted(occ)]
+        cubes += [_cube(*xy(c), 0.25, 0.5, 0.3, (0.15, 0.75, 0.25, 0.9) if c in occ else
+                        (0.9, 0.1, 0.1, 0.9)) for c in f.team]
+        spheres = []
+        for k, cells in f.detections.items():
+            col = agent_colour(k)
+            spheres += [{"pose": _pose(*xy(c), 0.55), "size": _p(0.25, 0.25, 0.25),
+                         "color": _rgba(col, 0.9)} for c in cells]
+        ents.append(_entity("cp", ns, cubes=cubes, spheres=spheres))
+
+    for a in f.agents:
+        k = a["agent"]
+        col = agent_colour(k)
+        cubes, lines, texts = [], [], []
+        for i, c in enumerate(a["goals"]):
+            reached = i < a["progress"]
+            cubes.append(_cube(*xy(c), 0.02, 0.7, 0.04, (*col, 0.25 if reached else 0.8)))
+            texts.append(_text(*xy(c), 0.3, f"{k}.{i + 1}", 0.4, (*col, 1.0)))
+        if a["goal"] >= 0:  # what the coordinator is directing it to
+            gx, gy = xy(a["goal"])
+            lines.append(_line([_p(a["x"], a["y"], 0.05), _p(gx, gy, 0.05)], (*col, 0.35),
+                               0.05, kind=0))
+        handed = f.handed.get(k, -1)
+        cyl = []
+        if handed >= 0:  # the directive a link handed it this step
+            hx, hy = xy(handed)
+            cyl.append({"pose": _pose(hx, hy, 0.15), "size": _p(0.9, 0.9, 0.3),
+                        "bottom_scale": 1.0, "top_scale": 1.0, "color": _rgba(col, 0.5)})
+        label = (f"agent {k}: {a['progress']}/{len(a['goals'])}" if a["goals"]
+                 else f"agent {k}")
+        texts.append(_text(a["x"], a["y"] + 0.8, 0.8, label, 0.5))
+        ents.append(_entity(f"agent{k}", ns, cubes=cubes, lines=lines, texts=texts,
+                            cylinders=cyl, spheres=[{
+                                "pose": _pose(a["x"], a["y"], 0.35), "size": _p(0.7, 0.7, 0.7),
+                                "color": _rgba(col)}]))
+    if COORDINATOR in dict(f.nodes) and any(s == COORDINATOR for s, _, _ in f.links):
+        cx, cy = f.nodes[COORDINATOR]
+        ents.append(_entity("coordinator", ns, cubes=[_cube(cx, cy, 0.4, 1.0, 0.8,
+                                                            (0.3, 0.3, 0.35, 1.0))],
+                            texts=[_text(cx, cy + 1.0, 0.9, "coordinator", 0.5)]))
+
+    by_outcome: dict[str, list[dict]] = {}
+    for s, r, outcome in f.links:
+        (x0, y0), (x1, y1) = link_ends(f, s, r)
+        by_outcome.setdefault(outcome, []).extend([_p(x0, y0, 0.6), _p(x1, y1, 0.6)])
+    link_lines = [_line(pts, COLOURS[o], 0.12 if o != "idle" else 0.04)
+                  for o, pts in sorted(by_outcome.items())]
+    legend = [_text(g + 1.5, g - 1 - i * 0.9, 0, o, 0.5, COLOURS[o][:3] + (1.0,))
+              for i, o in enumerate(OUTCOMES)]
+    ents.append(_entity("links", ns, lines=link_lines, texts=legend))
+    ent = ents[-1]
+    ent["metadata"] = [{"key": f"{s}:{r}", "value": o} for s, r, o in f.links]
+    return {"deletions": [], "entities": ents}
+
+
+def _cell_xy(g: int):
+    def xy(cell: int) -> tuple[float, float]:
+        r, c = divmod(int(cell), g)
+        return c + 0.5, g - r - 0.5
+    return xy
+
+
+# --- the same scene as a picture ------------------------------------------------------------
+
+def draw(f: Frame, ax) -> None:
+    """The frame on a matplotlib Axes, seen from above (what Foxglove's 3D panel shows)."""
+    from matplotlib.patches import Circle, Rectangle
+
+    g = f.g
+    xy = _cell_xy(g)
+    ax.set_facecolor((0.13, 0.13, 0.15))
+    for i in range(g + 1):
+        ax.plot([i, i], [0, g], color=(0.5, 0.5, 0.5), lw=0.3, zorder=1)
+        ax.plot([0, g], [i, i], color=(0.5, 0.5, 0.5), lw=0.3, zorder=1)
+    if f.zones:
+        for i in range(0, g + 1, f.zones):
+            ax.plot([i, i], [0, g], color=(0.8, 0.8, 0.8), lw=1.0, zorder=1)
+            ax.plot([0, g], [i, i], color=(0.8, 0.8, 0.8), lw=1.0, zorder=1)
+    for c, found in f.targets:
+        x, y = xy(c)
+        ax.add_patch(Rectangle((x - 0.25, y - 0.25), 0.5, 0.5, zorder=2,
+                               color=(1.0, 0.84, 0.0) if found else (0.6, 0.6, 0.6),
+                               alpha=1.0 if found else 0.5))
+    occ = set(f.objects)
+    for c in occ:
+        x, y = xy(c)
+        ax.add_patch(Rectangle((x - 0.45, y - 0.45), 0.9, 0.9, color=(0.45, 0.45, 0.45),
+                               alpha=0.6, zorder=2))
+    for c in f.team:
+        x, y = xy(c)
+        ax.add_patch(Rectangle((x - 0.25, y - 0.25), 0.5, 0.5, zorder=3,
+                               color=(0.15, 0.75, 0.25) if c in occ else (0.9, 0.1, 0.1)))
+    for k, cells in f.detections.items():
+        for c in cells:
+            x, y = xy(c)
+            ax.add_patch(Circle((x + 0.28, y + 0.28), 0.12, color=agent_colour(k), zorder=4))
+    for a in f.agents:
+        k = a["agent"]
+        col = agent_colour(k)
+        for i, c in enumerate(a["goals"]):
+            x, y = xy(c)
+            ax.add_patch(Rectangle((x - 0.35, y - 0.35), 0.7, 0.7, fill=False, lw=1.5,
+                                   ec=col, alpha=0.3 if i < a["progress"] else 0.9, zorder=3))
+            ax.text(x, y, f"{k}.{i + 1}", color=col, fontsize=5, ha="center", va="center",
+                    zorder=3)
+        if a["goal"] >= 0:
+            gx, gy = xy(a["goal"])
+            ax.plot([a["x"], gx], [a["y"], gy], color=col, lw=0.8, alpha=0.45, ls="--",
+                    zorder=3)
+        h = f.handed.get(k, -1)
+        if h >= 0:
+            hx, hy = xy(h)
+            ax.add_patch(Circle((hx, hy), 0.45, fill=False, ec=col, lw=2.0, zorder=4))
+        ax.add_patch(Circle((a["x"], a["y"]), 0.35, color=col, zorder=6))
+        label = (f"{k}: {a['progress']}/{len(a['goals'])}" if a["goals"] else f"agent {k}")
+        ax.text(a["x"], a["y"] + 0.75, label, color="white", fontsize=6, ha="center", zorder=7)
+    if any(s == COORDINATOR for s, _, _ in f.links):
+        cx, cy = f.nodes[COORDINATOR]
+        ax.add_patch(Rectangle((cx - 0.5, cy - 0.5), 1.0, 1.0, color=(0.5, 0.5, 0.55),
+                               zorder=6))
+        ax.text(cx, cy + 0.9, "coordinator", color="white", fontsize=6, ha="center", zorder=7)
+    for s, r, o in f.links:
+        (x0, y0), (x1, y1) = link_ends(f, s, r)
+        ax.annotate("", xy=(x1, y1), xytext=(x0, y0), zorder=5, arrowprops={
+            "arrowstyle": "-|>", "color": COLOURS[o][:3], "alpha": COLOURS[o][3],
+            "lw": 2.0 if o != "idle" else 0.6})
+    for i, o in enumerate(OUTCOMES):
+        ax.text(g + 0.6, g - 1 - i * 1.0, "— " + o, color=COLOURS[o][:3], fontsize=7,
+                va="center")
+    ax.set_xlim(-3.2, g + 4.5)
+    ax.set_ylim(-0.5, g + 1.5)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.set_title(f.title, fontsize=9, color="white")
+
+
+def recorded_outcomes(tx: list[dict], rx: list[dict]) -> dict[int, dict[tuple[int, int], str]]:
+    """step -> {(sender, receiver): outcome}, from an episode's tx and rx records (the same
+    rule the recorder applies live)."""
+    acc: dict[tuple[int, int, int], list[bool]] = {}
+    for x in tx:
+        f = acc.setdefault((x["step"], x["sender"], x["receiver"]), [False] * 7)
+        fl = x.get("flags", ())
+        if x["event"] == "dropped":
+            f[0] = True
+        elif "truncated" in fl:
+            f[1] = True
+        if x["event"] == "sent" and x.get("arrival", -1) > x["step"]:
+            f[2] = True
+    for x in rx:
+        f = acc.setdefault((x["step"], x["sender"], x["receiver"]), [False] * 7)
+        if x["event"] == "discarded":
+            f[6] = True
+            continue
+        f[3] = True
+        f[4] = x["event"] == "stale"
+        f[5] = x.get("corrupted", 0) > 0
+    out: dict[int, dict[tuple[int, int], str]] = {}
+    for (t, s, r), f in acc.items():
+        out.setdefault(t, {})[(s, r)] = link_outcome(*f)
+    return out
+
+
+def recorded_frames(rec, episode: int) -> list[Frame]:
+    """Every step of a recorded episode as frames (the recording's truth, tx, rx and, when
+    loaded with ``wire=True``, the directives handed)."""
+    ep = rec.episodes[episode]
+    if ep.start is None or "task" not in ep.start:
+        raise ValueError(f"episode {episode} has no start record with its task")
+    scene = Scene(ep.start)
+    outcomes = recorded_outcomes(ep.tx, ep.rx)
+    # Truncation is a property of the copy handed: a truncated copy delivered later.
+    handed: dict[int, dict[int, int]] = {}
+    if scene.name != "cp":
+        for m in getattr(rec, "wire", []):
+            if not m.topic.startswith("/agentcomm/wire/rx/") or m.encoding != "json":
+                continue
+            w = m.json()
+            v = w.get("values")
+            if w.get("episode") != episode or not v or (v.get("max") or 0) < 0.5:
+                continue
+            t = _step_of(ep, m.log_time)
+            if t is not None:
+                handed.setdefault(t, {})[w["receiver"]] = v["argmax"]
+    return [scene.frame(row["step"], row, outcomes.get(row["step"], {}),
+                        handed.get(row["step"], {})) for row in ep.truth]
+
+
+def _step_of(ep, log_time: int) -> int | None:
+    """The step whose records carry this log_time (deliveries share their step's time)."""
+    best = None
+    for t, ns in ep.step_ns.items():
+        if ns <= log_time and (best is None or ns > ep.step_ns[best]):
+            best = t
+    return best
+
+
+def save_png(frame: Frame, path, *, dpi: int = 110) -> None:
+    """The frame as a PNG (what Foxglove's 3D panel shows from above)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.2, 5.6), dpi=dpi)
+    try:
+        draw(frame, ax)
+        fig.tight_layout()
+        fig.savefig(path, facecolor=(0.13, 0.13, 0.15))
+    finally:
+        plt.close(fig)
