@@ -351,6 +351,9 @@ def replay(
         except (ValueError, TypeError) as exc:
             fail(str(exc))
     rec = _load(path, quiet=as_json)
+    if method is None:
+        _check_all(path, rec, set(episode) if episode else None, as_json)
+        return
     try:
         result = do_replay(rec, method, params, episodes=set(episode) if episode else None)
     except (ReplayError, ValueError, TypeError) as exc:
@@ -406,6 +409,63 @@ def replay(
         raise typer.Exit(1)
 
 
+def _check_all(path: Path, rec: Recording, episodes: set[int] | None, as_json: bool) -> None:
+    """Default replay: every record of every episode compared (agentcomm.record.verify)."""
+    from agentcomm.record.replay import ReplayError
+    from agentcomm.record.verify import verify
+
+    try:
+        result = verify(rec, episodes)
+    except (ReplayError, ValueError, TypeError) as exc:
+        fail(str(exc))
+    for eid, why in result.skipped.items():
+        err.print(f"[yellow]skipped episode {eid}:[/] {escape(why)}")
+    if not result.checks:
+        fail("no episode could be replayed" + (f" (episodes {sorted(episodes)} not in the file)"
+                                                if episodes else ""))
+    unchecked = [c for c in result.checks if c.recorded_scores is None]
+    first = result.first()
+    if as_json:
+        doc = {"file": str(path), "method": None, "episodes": [
+            {"episode": c.episode, "seed": c.seed, "condition": c.condition,
+             "recorded_method": c.method, "method": c.method, "mode": c.mode,
+             "recorded": c.recorded_scores, "replayed": c.replayed_scores,
+             "compared": c.compared, "differences": len(c.differences),
+             "first_difference": c.first(),
+             "match": c.ok if c.recorded_scores is not None or c.differences else None}
+            for c in result.checks],
+            "mismatches": len(result.failed), "unchecked": len(unchecked),
+            "first_difference": first}
+        sys.stdout.write(json.dumps(doc) + "\n")
+    else:
+        t = Table(title=f"replay of {path.name}: every record compared")
+        for c in ("episode", "seed", "condition", "records compared", "recorded", "replayed",
+                  "match"):
+            t.add_column(c, justify="left" if c == "condition" else "right")
+        for c in result.checks:
+            r = (c.recorded_scores or {}).get("performance")
+            n = sum(c.compared.values())
+            mark = ("[green]yes[/]" if c.ok and c.recorded_scores is not None else
+                    "[red]NO[/]" if not c.ok else "[yellow]records yes, no result[/]")
+            t.add_row(str(c.episode), str(c.seed), c.condition,
+                      f"{n:,}" + ("" if c.mode == "seeded" else " (realtime: tx only)"),
+                      "" if r is None else f"{r:.1f}",
+                      f"{c.replayed_scores.get('performance', float('nan')):.1f}", mark)
+        out.print(t)
+        total = sum(sum(c.compared.values()) for c in result.checks)
+        err.print(f"{len(result.checks)} episodes replayed, {total:,} records compared "
+                  "(copy decisions, deliveries, stale repeats, corruption, truth, decisions) "
+                  "and their scores")
+    if unchecked:
+        err.print(f"[yellow]warning:[/] {len(unchecked)} episodes have no recorded result, so "
+                  "their scores could not be checked")
+    if first is not None:
+        err.print(f"[bold red]{len(result.failed)} episodes differ from the recording[/]: "
+                  + ", ".join(str(c.episode) for c in result.failed))
+        err.print("[bold red]first record that disagrees:[/] " + escape(first))
+        raise typer.Exit(1)
+
+
 def _play(path: Path, rate: float, loop: bool, start_offset: float, run: str | None,
           connect: list[str] | None, listen: list[str] | None) -> None:
     from agentcomm.record.play import PlayError, play
@@ -458,7 +518,11 @@ def analyze(
         fail(str(exc))
     for eid, why in result.skipped.items():
         err.print(f"[yellow]skipped episode {eid}:[/] {why}")
-    if result.truth_mismatches:
+    if result.disagreement:
+        err.print("[bold yellow]warning:[/] the recording disagrees with a replay of its "
+                  "episodes (edited or damaged?): " + escape(result.disagreement)
+                  + "; the tags describe the replay, check with `agentcomm replay`")
+    elif result.truth_mismatches:
         err.print("[bold yellow]warning:[/] recorded ground truth differs from the replay at "
                   + ", ".join(result.truth_mismatches[:5])
                   + ": the tags describe the replay, check with `agentcomm replay`")

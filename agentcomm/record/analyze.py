@@ -24,6 +24,7 @@ from agentcomm.record import schemas as S
 from agentcomm.record.foxglove import LOG, WARNING
 from agentcomm.record.reader import Recording
 from agentcomm.record.replay import replay
+from agentcomm.record.verify import verify
 
 
 @dataclass
@@ -63,6 +64,8 @@ class Analysis:
     frequencies: list[Frequency]
     truth_mismatches: list[str] = field(default_factory=list)
     skipped: dict[int, str] = field(default_factory=dict)
+    #: The first record the recording and a seeded replay disagree on (None: they agree).
+    disagreement: str | None = None
 
 
 def _check_truth(rec: Recording, group, trace) -> list[str]:
@@ -86,7 +89,10 @@ def _check_truth(rec: Recording, group, trace) -> list[str]:
     return bad
 
 
-def analyze(rec: Recording, thresholds: failures.Thresholds | None = None) -> Analysis:
+def analyze(rec: Recording, thresholds: failures.Thresholds | None = None, *,
+            check: bool = True) -> Analysis:
+    """Tags of every episode; ``check`` also compares every record with a replay (the tags
+    describe the replay, so a recording that disagrees gets a warning)."""
     rp = replay(rec, trace=True)
     tags: list[Tag] = []
     freq: list[Frequency] = []
@@ -113,7 +119,8 @@ def analyze(rec: Recording, thresholds: failures.Thresholds | None = None) -> An
                 freq.append(Frequency(task.name, g.method.name, c, kind, len(eps), len(mine),
                                       len({t.episode for t in mine})))
     tags.sort(key=lambda t: (t.episode, t.agent, t.first_step, t.kind))
-    return Analysis(tags, freq, truth_bad, rp.skipped)
+    disagreement = verify(rec).first() if check else None
+    return Analysis(tags, freq, truth_bad, rp.skipped, disagreement)
 
 
 def tags_path(path: str | Path) -> Path:

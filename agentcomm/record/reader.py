@@ -177,6 +177,7 @@ class Episode:
     tx: list[dict[str, Any]] = field(default_factory=list)
     rx: list[dict[str, Any]] = field(default_factory=list)
     truth: list[dict[str, Any]] = field(default_factory=list)
+    decisions: list[dict[str, Any]] = field(default_factory=list)
     first_ns: int | None = None
     last_ns: int | None = None
     step_ns: dict[int, int] = field(default_factory=dict)  # earliest log_time of each step
@@ -223,7 +224,8 @@ class Recording:
         counts: dict[str, int] = {}
         raw: list[Msg] = []
         start = end = None
-        kinds = {S.TOPIC_TX: "tx", S.TOPIC_RX: "rx", S.TOPIC_TRUTH: "truth"}
+        kinds = {S.TOPIC_TX: "tx", S.TOPIC_RX: "rx", S.TOPIC_TRUTH: "truth",
+                 S.TOPIC_DECISIONS: "decisions"}
         for m in messages(path, status=status, metadata=meta):
             counts[m.topic] = counts.get(m.topic, 0) + 1
             start = m.log_time if start is None else min(start, m.log_time)

@@ -32,6 +32,7 @@ TOPIC_RX = "/agentcomm/channel/rx"
 TOPIC_TRUTH = "/agentcomm/env/truth"
 TOPIC_TAGS = "/agentcomm/tags"
 TOPIC_SCENE = "/agentcomm/scene"  # foxglove.SceneUpdate per step (agentcomm.record.scene)
+TOPIC_DECISIONS = "/agentcomm/decisions"  # what each agent decoded and did, per step
 TOPIC_LOG = "/agentcomm/log"  # foxglove.Log: failure tags at the step they start
 WIRE_PREFIX = "/agentcomm/wire/"
 WIRE_ENCODING = "agentcomm-wire"  # format 1 wire channels: header || msgpack body, docs/wire.md

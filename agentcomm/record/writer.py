@@ -271,8 +271,9 @@ class Recorder:
     def __init__(self, path: str | Path, *, run: dict[str, Any] | None = None,
                  chunk_size: int = CHUNK_SIZE, flush_interval: float = FLUSH_INTERVAL,
                  clock: Callable[[int, int], int] | None = None, raw: bool = True,
-                 scene: bool = True) -> None:
+                 scene: bool = True, decisions: bool = True) -> None:
         self.path = Path(path)
+        self.decisions = decisions
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         self._writer = Writer(self._file, chunk_size=chunk_size,

@@ -159,3 +159,96 @@ def test_run_episodes_is_run_batch(task, method, channel):
         assert (getattr(a, k) == getattr(b, k)).all(), k
     for k, v in a.trace.items():
         assert (v == b.trace[k]).all(), k
+
+
+# --- replay checks every record -------------------------------------------------------------
+
+def _drops_instead_of_deliveries(path, n: int):
+    """Rewrite ``n`` delivered copies as lost: their tx record says dropped (loss) and their
+    delivery record is removed, consistently, as a careful forger would."""
+    rec = Recording.load(path)
+    victims = {(e, x["send_step"], x["link"], x["copy"]) for e, ep in rec.episodes.items()
+               for x in ep.rx if x["event"] == "delivered"}
+    victims = set(sorted(victims)[:n])
+
+    def edit(topic, o):
+        if topic == S.TOPIC_RX and o["event"] == "delivered" and (
+                o["episode"], o["send_step"], o["link"], o["copy"]) in victims:
+            return None
+        if topic == S.TOPIC_TX and (o["episode"], o["step"], o["link"], o["copy"]) in victims:
+            return {**o, "event": "dropped", "reason": "loss", "arrival": -1, "delay": -1,
+                    "flags": []}
+        return o
+    return edit
+
+
+def test_replay_finds_delivered_copies_rewritten_as_drops(tmp_path, nav_loss):
+    from tamper import rewrite
+
+    runner = CliRunner()
+    assert runner.invoke(app, ["replay", str(nav_loss)]).exit_code == 0
+    bad = tmp_path / "forged.mcap"
+    assert rewrite(nav_loss, bad, _drops_instead_of_deliveries(nav_loss, 40)) == 80
+    res = runner.invoke(app, ["replay", str(bad), "--json"])
+    assert res.exit_code == 1, res.output
+    doc = json.loads(res.stdout)
+    first = doc["first_difference"]
+    assert "/agentcomm/channel/tx" in first and "event recorded 'dropped', replayed 'sent'" \
+        in first
+    assert doc["mismatches"] >= 1
+    res = runner.invoke(app, ["replay", str(bad)])
+    assert res.exit_code == 1 and "first record that disagrees" in res.stderr
+
+
+def test_replay_finds_a_changed_truth_record(tmp_path, nav_loss):
+    from tamper import rewrite
+
+    def edit(topic, o):
+        if topic == S.TOPIC_TRUTH and o["episode"] == 2 and o["step"] == 17:
+            o["agents"][1]["col"] += 1
+        return o
+    bad = tmp_path / "truth.mcap"
+    assert rewrite(nav_loss, bad, edit) == 1
+    res = CliRunner().invoke(app, ["replay", str(bad), "--json"])
+    assert res.exit_code == 1, res.output
+    doc = json.loads(res.stdout)
+    assert doc["first_difference"].startswith(
+        "episode 2 /agentcomm/env/truth (step 17): pos recorded")
+    assert [e["episode"] for e in doc["episodes"] if not e["match"]] == [2]
+
+
+def test_replay_finds_a_stale_repeat_or_corruption_edited(tmp_path):
+    from tamper import rewrite
+
+    path = record(tmp_path / "r.mcap", "cp", "full", C(conflict=0.1, stale_steps=2),
+                  episodes=2)
+    seen = {"stale": False, "corrupted": False}
+
+    def edit(topic, o):
+        if topic != S.TOPIC_RX or o["episode"] != 1:
+            return o
+        if o["event"] == "stale" and not seen["stale"]:
+            seen["stale"] = True
+            return {**o, "event": "delivered"}
+        if o["corrupted"] and not seen["corrupted"]:
+            seen["corrupted"] = True
+            return {**o, "corrupted": o["corrupted"] - 1}
+        return o
+    bad = tmp_path / "bad.mcap"
+    assert rewrite(path, bad, edit) == 2
+    res = CliRunner().invoke(app, ["replay", str(bad), "--json"])
+    assert res.exit_code == 1
+    doc = json.loads(res.stdout)
+    ep1 = next(e for e in doc["episodes"] if e["episode"] == 1)
+    assert ep1["differences"] == 2 and doc["mismatches"] == 1
+
+
+def test_analyze_warns_about_a_forged_recording(tmp_path, nav_loss):
+    from tamper import rewrite
+
+    bad = tmp_path / "forged.mcap"
+    rewrite(nav_loss, bad, _drops_instead_of_deliveries(nav_loss, 40))
+    res = CliRunner().invoke(app, ["analyze", str(bad), "--no-tags-file"])
+    assert res.exit_code == 0 and "disagrees with a replay" in res.stderr
+    res = CliRunner().invoke(app, ["analyze", str(nav_loss), "--no-tags-file"])
+    assert res.exit_code == 0 and "disagrees" not in res.stderr
