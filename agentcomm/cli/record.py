@@ -25,13 +25,13 @@ Json = Annotated[bool, typer.Option("--json", help="print one JSON document on s
 
 
 def _warn_unfinished(path: Path, status: ScanStatus) -> None:
-    if status.finished:
+    if status.stopped is None:
         return
+    what = ("unfinished" if not status.lost and not status.integrity.footer else "damaged")
     err.print("[bold yellow]warning:[/] " + escape(
-        f"{path} is unfinished: it has no footer (the recorder was killed or is still "
-        f"writing). Read {status.chunks} complete chunks, {status.messages} messages; stopped "
-        f"at: {status.stopped}. Run `agentcomm recover {path}` to rewrite it as a valid, "
-        "indexed file."))
+        f"{path} is {what}: {status.state}. Read {status.chunks} intact chunks, "
+        f"{status.messages} messages. Run `agentcomm recover {path}` to rewrite it as a "
+        "valid, indexed file."))
 
 
 def _load(path: Path, *, wire: bool = False, quiet: bool = False) -> Recording:
@@ -80,8 +80,8 @@ def info(path: File, as_json: Json = False) -> None:
     head.add_column(style="bold")
     head.add_column()
     head.add_row("File", f"{doc['file']} ({doc['size_bytes']:,} bytes)")
-    head.add_row("State", "finished (indexed)" if doc["finished"]
-                 else f"[yellow]UNFINISHED[/] ({doc['stopped']}) - run agentcomm recover")
+    head.add_row("State", escape(doc["state"]) if doc["stopped"] is None
+                 else f"[yellow]{escape(doc['state'])}[/] - run agentcomm recover")
     head.add_row("Recorded by", f"agentcomm {run.get('versions', {}).get('agentcomm', '?')}, "
                  f"{run.get('mode', '?')} run {run.get('run', '')}".rstrip())
     head.add_row("Duration", f"{doc['duration_s']:.3f} s"
@@ -602,16 +602,22 @@ def recover(
     st = res.status
     doc = {"file": str(path), "output": str(res.output), "was_finished": st.finished,
            "chunks": st.chunks, "messages": res.messages, "metadata": res.metadata,
-           "stopped": st.stopped, "input_bytes": st.size,
+           "stopped": st.stopped, "state": st.state, "input_bytes": st.size,
+           "lost": [[x.start, x.end, x.why] for x in st.lost], "orphans": res.orphans,
            "output_bytes": res.output.stat().st_size}
     if as_json:
         sys.stdout.write(json.dumps(doc) + "\n")
         return
-    if st.finished:
-        err.print(f"{path} was already finished; rewrote it anyway")
+    if st.stopped is None:
+        err.print(f"{path} was already finished and intact; rewrote it anyway")
     else:
-        err.print(f"{path}: unfinished ({st.stopped})")
-    err.print(f"recovered {st.chunks} complete chunks, {res.messages:,} messages, "
+        err.print(escape(f"{path}: {st.state}"))
+    for x in st.lost:
+        err.print(escape(f"lost {x}"))
+    if res.orphans:
+        err.print(f"[yellow]warning:[/] {res.orphans:,} messages of channels defined in a lost "
+                  "range could not be kept")
+    err.print(f"recovered {st.chunks} intact chunks, {res.messages:,} messages, "
               f"{res.metadata} metadata records -> {res.output} "
               f"({doc['output_bytes']:,} bytes)")
     if not res.messages:

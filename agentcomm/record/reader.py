@@ -9,19 +9,16 @@ whether the file was finished (has its footer) and why reading stopped.
 from __future__ import annotations
 
 import json
-import struct
-import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mcap.exceptions import EndOfFile, McapError
-from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.records import Channel, Message, Metadata, Schema
 
 from agentcomm.record import schemas as S
 from agentcomm.record.twin import legacy_truth, raw_bytes
+from agentcomm.record.walk import Integrity, Lost, walk
 
 _MAGIC = b"\x89MCAP0\r\n"
 
@@ -38,8 +35,14 @@ class ScanStatus:
     data_complete: bool = False  # the data section ended normally (DataEnd seen)
     chunks: int = 0
     messages: int = 0
-    stopped: str | None = None  # why reading stopped before the footer (None: finished)
+    stopped: str | None = None  # what is wrong with the file (None: finished and intact)
     size: int = 0
+    lost: list[Lost] = field(default_factory=list)  # byte ranges that could not be read
+    integrity: Integrity = field(default_factory=Integrity)
+
+    @property
+    def state(self) -> str:
+        return self.integrity.state()
 
 
 @dataclass(frozen=True)
@@ -80,47 +83,37 @@ def scan(path: str | Path, status: ScanStatus | None = None
          ) -> Iterator[Schema | Channel | Message | Metadata]:
     """Every schema, channel, message and metadata record of the file, in file order.
 
-    Stops quietly at the first incomplete or corrupt record; ``status`` (if given) is filled in.
+    Reads past damage: a chunk that fails its CRC or does not decompress is skipped and every
+    intact chunk after it is read (:mod:`agentcomm.record.walk`); ``status`` (if given) says
+    what was found, including the byte ranges lost.
     """
     p = check_file(path)
     st = status if status is not None else ScanStatus()
-    st.size = p.stat().st_size
-    with open(p, "rb") as f:
-        reader = StreamReader(f, emit_chunks=True, record_size_limit=1 << 32)
-        try:
-            for rec in reader.records:
-                if isinstance(rec, Chunk):
-                    inner = breakup_chunk(rec, validate_crc=True)
-                    st.chunks += 1
-                    for r in inner:
-                        if isinstance(r, Message):
-                            st.messages += 1
-                        yield r
-                elif isinstance(rec, Message):
-                    st.messages += 1
-                    yield rec
-                elif isinstance(rec, (Schema, Channel, Metadata)):
-                    yield rec
-                elif isinstance(rec, (DataEnd, Footer)):
-                    # Everything after DataEnd is summary (repeated schemas, indexes): the
-                    # data is complete; the file is finished when it also ends in its footer.
-                    st.data_complete = True
-                    st.finished = has_footer(p)
-                    if not st.finished:
-                        st.stopped = "the data is complete but the summary/footer is damaged"
-                    return
-        except EndOfFile:
-            st.stopped = "the file ends inside a record (the writer was cut off)"
-        except (McapError, struct.error, zlib.error, ValueError, EOFError, OSError,
-                MemoryError) as exc:  # zstd errors are ZstdError(Exception): see below
-            st.stopped = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
-        except Exception as exc:  # noqa: BLE001 - zstandard.ZstdError and kin
-            if type(exc).__module__.startswith("zstandard"):
-                st.stopped = f"corrupt chunk: {exc}"
-            else:
-                raise
-        if not st.finished and st.stopped is None:
-            st.stopped = "end of file before the footer"
+    integ = st.integrity
+    for _, rec in walk(p, integ):
+        if isinstance(rec, Message):
+            st.messages += 1
+            yield rec
+        elif isinstance(rec, (Schema, Channel, Metadata)):
+            yield rec
+    st.size = integ.size
+    st.chunks = integ.chunks
+    st.finished = integ.finished
+    st.data_complete = integ.data_end is not None
+    st.lost = list(integ.lost)
+    if integ.intact:
+        st.stopped = None
+    elif integ.cut is not None:
+        st.stopped = f"the file ends inside a record at byte {integ.cut.start:,} (the writer " \
+                     "was cut off)"
+    elif integ.lost:
+        st.stopped = "corrupt data: " + "; ".join(str(x) for x in integ.lost[:3])
+    elif integ.footer and integ.summary_problem:
+        st.stopped = "the summary/index is damaged: " + integ.summary_problem
+    elif integ.data_end is not None:
+        st.stopped = "the data is complete but the summary/footer is damaged"
+    else:
+        st.stopped = "end of file before the footer"
 
 
 def has_footer(path: str | Path) -> bool:

@@ -1,8 +1,11 @@
 """``agentcomm recover``: an unfinished or truncated recording -> a valid, indexed MCAP file.
 
-The input is read front to back (:func:`agentcomm.record.reader.scan`) up to the first chunk
-that is incomplete or fails its CRC; every schema, channel, metadata record and message before
-it is written again through mcap's Writer, which adds chunk indexes, statistics and the footer.
+The input is read front to back (:func:`agentcomm.record.reader.scan`): a chunk that fails its
+CRC or does not decompress is skipped, and every intact chunk before and after it is kept;
+every schema, channel, metadata record and message read is written again through mcap's
+Writer, which adds chunk indexes, statistics and the footer.  The byte ranges lost are in
+``status.lost``.  A channel whose definition was in a lost chunk is taken from the file's
+summary when it has one.
 """
 
 from __future__ import annotations
@@ -26,6 +29,11 @@ class RecoverResult:
     status: ScanStatus
     messages: int
     metadata: int
+    orphans: int = 0  # messages whose channel definition was lost (not kept)
+
+    @property
+    def lost(self):
+        return self.status.lost
 
 
 def default_output(path: Path) -> Path:
@@ -37,22 +45,21 @@ def recover(path: str | Path, output: str | Path | None = None) -> RecoverResult
     out = Path(output) if output is not None else default_output(src)
     tmp = out.with_name(out.name + ".tmp")
     status = ScanStatus()
-    schema_ids: dict[int, int] = {}
-    channel_ids: dict[int, int] = {}
-    n_msg = n_meta = 0
     try:
-        _copy(src, tmp, status, schema_ids, channel_ids, counts := [0, 0])
+        counts = _copy(src, tmp, status)
         os.replace(tmp, out)
     except BaseException:
         tmp.unlink(missing_ok=True)  # no leftover on any error, even a missing input
         raise
-    n_msg, n_meta = counts
-    return RecoverResult(src, out, status, n_msg, n_meta)
+    return RecoverResult(src, out, status, *counts)
 
 
-def _copy(src: Path, tmp: Path, status: ScanStatus, schema_ids: dict[int, int],
-          channel_ids: dict[int, int], counts: list[int]) -> None:
-    n_msg = n_meta = 0
+def _copy(src: Path, tmp: Path, status: ScanStatus) -> tuple[int, int, int]:
+    """Every readable record of ``src`` into ``tmp``: (messages, metadata, orphans)."""
+    schema_ids: dict[int, int] = {}
+    channel_ids: dict[int, int] = {}
+    n_msg = n_meta = orphans = 0
+    known_schemas, known_channels = _summary_definitions(src)
     with open(tmp, "wb") as f:
         w = Writer(f, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
         w.start(profile=S.PROFILE, library="agentcomm recover")
@@ -67,7 +74,18 @@ def _copy(src: Path, tmp: Path, status: ScanStatus, schema_ids: dict[int, int],
                         dict(rec.metadata))
             elif isinstance(rec, Message):
                 cid = channel_ids.get(rec.channel_id)
-                if cid is not None:
+                if cid is None and rec.channel_id in known_channels:
+                    # Its channel record was in a lost chunk: the summary still has it.
+                    ch = known_channels[rec.channel_id]
+                    sch = known_schemas.get(ch.schema_id)
+                    if sch is not None and sch.id not in schema_ids:
+                        schema_ids[sch.id] = w.register_schema(sch.name, sch.encoding, sch.data)
+                    cid = channel_ids[ch.id] = w.register_channel(
+                        ch.topic, ch.message_encoding, schema_ids.get(ch.schema_id, 0),
+                        dict(ch.metadata))
+                if cid is None:
+                    orphans += 1
+                else:
                     w.add_message(cid, rec.log_time, rec.data, rec.publish_time, rec.sequence)
                     n_msg += 1
             elif isinstance(rec, Metadata):
@@ -76,4 +94,19 @@ def _copy(src: Path, tmp: Path, status: ScanStatus, schema_ids: dict[int, int],
         w.finish()
         f.flush()
         os.fsync(f.fileno())
-    counts[:] = [n_msg, n_meta]
+    return n_msg, n_meta, orphans
+
+
+def _summary_definitions(path: Path) -> tuple[dict[int, Schema], dict[int, Channel]]:
+    """Schemas and channels from the file's summary, if it has a readable one (a finished
+    file with a damaged chunk still defines every channel there)."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+    except Exception:  # noqa: BLE001 - no summary, or a damaged one: nothing to add
+        return {}, {}
+    if summary is None:
+        return {}, {}
+    return dict(summary.schemas), dict(summary.channels)

@@ -15,6 +15,7 @@ Coordinates: cell (row, col) is the unit square centred at x = col + 0.5, y = G 
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -110,6 +111,7 @@ class Scene:
         else:
             self.home = {}
         self.coordinator = (-2.0, self.g / 2)
+        self.cache: dict[Any, str] = {}  # scene_json's encoded entities that repeat
 
     def _visit(self, pos: list[list[int]]) -> None:
         for r, c in pos:
@@ -214,11 +216,9 @@ def link_ends(f: Frame, s: int, r: int) -> tuple[tuple[float, float], tuple[floa
             (x1 - dx * shrink + ox, y1 - dy * shrink + oy))
 
 
-def scene_update(f: Frame, ns: int) -> dict[str, Any]:
-    """One frame as a foxglove.SceneUpdate message (JSON)."""
+def _static_entities(f: Frame, ns: int) -> list[dict[str, Any]]:
+    """What does not change within an episode: the grid, zones, title and legend."""
     g = f.g
-    xy = _cell_xy(g)
-    ents = []
     grid = []
     for i in range(g + 1):
         grid += [_p(i, 0), _p(i, g), _p(0, i), _p(g, i)]
@@ -228,67 +228,163 @@ def scene_update(f: Frame, ns: int) -> dict[str, Any]:
         for i in range(0, g + 1, f.zones):
             zl += [_p(i, 0, 0.01), _p(i, g, 0.01), _p(0, i, 0.01), _p(g, i, 0.01)]
         lines.append(_line(zl, (0.8, 0.8, 0.8, 0.7), 0.06))
-    ents.append(_entity("grid", ns, lines=lines, texts=[_text(g / 2, g + 1.2, 0, f.title, 0.8)]))
+    title = f.title.rsplit(" · step ", 1)[0]
+    legend = [_text(g + 1.5, g - 1 - i * 0.9, 0, o, 0.5, COLOURS[o][:3] + (1.0,))
+              for i, o in enumerate(OUTCOMES)]
+    ents = [_entity("grid", ns, lines=lines, texts=[_text(g / 2, g + 1.2, 0, title, 0.8)]),
+            _entity("legend", ns, texts=legend)]
+    if COORDINATOR in f.nodes and any(s == COORDINATOR for s, _, _ in f.links):
+        cx, cy = f.nodes[COORDINATOR]
+        ents.append(_entity("coordinator", ns, cubes=[_cube(cx, cy, 0.4, 1.0, 0.8,
+                                                            (0.3, 0.3, 0.35, 1.0))],
+                            texts=[_text(cx, cy + 1.0, 0.9, "coordinator", 0.5)]))
+    return ents
 
+
+def _dynamic_entities(f: Frame, ns: int) -> list[tuple[Any, Any]]:
+    """What a step changes, as (cache key, build) pairs: an entity whose key was seen
+    before in the episode is the same but for its stamp (goals until the next one is
+    reached, targets until one is found, CP objects while they stand still)."""
+    g = f.g
+    xy = _cell_xy(g)
+    out: list[tuple[Any, Any]] = [(None, lambda ns: _entity("step", ns, texts=[
+        _text(g / 2, -0.9, 0, f"step {f.step}", 0.7)]))]
     if f.targets:
-        ents.append(_entity("targets", ns, cubes=[
+        key = ("targets", tuple(found for _, found in f.targets))
+        out.append((key, lambda ns: _entity("targets", ns, cubes=[
             _cube(*xy(c), 0.1, 0.5, 0.2, (1.0, 0.84, 0.0, 1.0) if found else
-                  (0.6, 0.6, 0.6, 0.5)) for c, found in f.targets]))
+                  (0.6, 0.6, 0.6, 0.5)) for c, found in f.targets])))
     if f.objects or f.team:
         occ = set(f.objects)
-        cubes = [_cube(*xy(c), 0.05, 0.9, 0.1, (0.45, 0.45, 0.45, 0.6)) for c in sorted(occ)]
-        cubes += [_cube(*xy(c), 0.25, 0.5, 0.3, (0.15, 0.75, 0.25, 0.9) if c in occ else
-                        (0.9, 0.1, 0.1, 0.9)) for c in f.team]
-        spheres = []
-        for k, cells in f.detections.items():
-            col = agent_colour(k)
-            spheres += [{"pose": _pose(*xy(c), 0.55), "size": _p(0.25, 0.25, 0.25),
-                         "color": _rgba(col, 0.9)} for c in cells]
-        ents.append(_entity("cp", ns, cubes=cubes, spheres=spheres))
+        out.append((("objects", tuple(sorted(occ))), lambda ns: _entity("objects", ns, cubes=[
+            _cube(*xy(c), 0.05, 0.9, 0.1, (0.45, 0.45, 0.45, 0.6)) for c in sorted(occ)])))
+
+        def cube(c: int, hit: bool):
+            return lambda: _cube(*xy(c), 0.25, 0.5, 0.3, (0.15, 0.75, 0.25, 0.9) if hit else
+                                 (0.9, 0.1, 0.1, 0.9))
+
+        def dot(c: int, k: int):
+            return lambda: {"pose": _pose(*xy(c), 0.55), "size": _p(0.25, 0.25, 0.25),
+                            "color": _rgba(agent_colour(k), 0.9)}
+        # Hundreds of cells under conflicting evidence: each primitive is encoded once.
+        out.append((None, Prims("cp", {
+            "cubes": [(("team", c, c in occ), cube(c, c in occ)) for c in f.team],
+            "spheres": [(("det", c, k), dot(c, k)) for k, cells in f.detections.items()
+                        for c in cells]})))
 
     for a in f.agents:
-        k = a["agent"]
-        col = agent_colour(k)
-        cubes, lines, texts = [], [], []
+        out += _agent(f, a, xy)
+
+    def links(ns: int) -> dict[str, Any]:
+        by_outcome: dict[str, list[dict]] = {}
+        for s, r, outcome in f.links:
+            (x0, y0), (x1, y1) = link_ends(f, s, r)
+            by_outcome.setdefault(outcome, []).extend([_p(x0, y0, 0.6), _p(x1, y1, 0.6)])
+        ent = _entity("links", ns, lines=[_line(pts, COLOURS[o], 0.12 if o != "idle" else 0.04)
+                                          for o, pts in sorted(by_outcome.items())])
+        ent["metadata"] = [{"key": f"{s}:{r}", "value": o} for s, r, o in f.links]
+        return ent
+    out.append((None, links))
+    return out
+
+
+def _agent(f: Frame, a: dict[str, Any], xy) -> list[tuple[Any, Any]]:
+    k = a["agent"]
+    col = agent_colour(k)
+
+    def goals(ns: int) -> dict[str, Any]:
+        cubes, texts = [], []
         for i, c in enumerate(a["goals"]):
             reached = i < a["progress"]
             cubes.append(_cube(*xy(c), 0.02, 0.7, 0.04, (*col, 0.25 if reached else 0.8)))
             texts.append(_text(*xy(c), 0.3, f"{k}.{i + 1}", 0.4, (*col, 1.0)))
+        return _entity(f"goals{k}", ns, cubes=cubes, texts=texts)
+
+    def agent(ns: int) -> dict[str, Any]:
+        lines, cyl = [], []
         if a["goal"] >= 0:  # what the coordinator is directing it to
             gx, gy = xy(a["goal"])
             lines.append(_line([_p(a["x"], a["y"], 0.05), _p(gx, gy, 0.05)], (*col, 0.35),
                                0.05, kind=0))
         handed = f.handed.get(k, -1)
-        cyl = []
         if handed >= 0:  # the directive a link handed it this step
             hx, hy = xy(handed)
             cyl.append({"pose": _pose(hx, hy, 0.15), "size": _p(0.9, 0.9, 0.3),
                         "bottom_scale": 1.0, "top_scale": 1.0, "color": _rgba(col, 0.5)})
         label = (f"agent {k}: {a['progress']}/{len(a['goals'])}" if a["goals"]
                  else f"agent {k}")
-        texts.append(_text(a["x"], a["y"] + 0.8, 0.8, label, 0.5))
-        ents.append(_entity(f"agent{k}", ns, cubes=cubes, lines=lines, texts=texts,
-                            cylinders=cyl, spheres=[{
-                                "pose": _pose(a["x"], a["y"], 0.35), "size": _p(0.7, 0.7, 0.7),
-                                "color": _rgba(col)}]))
-    if COORDINATOR in dict(f.nodes) and any(s == COORDINATOR for s, _, _ in f.links):
-        cx, cy = f.nodes[COORDINATOR]
-        ents.append(_entity("coordinator", ns, cubes=[_cube(cx, cy, 0.4, 1.0, 0.8,
-                                                            (0.3, 0.3, 0.35, 1.0))],
-                            texts=[_text(cx, cy + 1.0, 0.9, "coordinator", 0.5)]))
+        return _entity(f"agent{k}", ns, lines=lines, cylinders=cyl,
+                       texts=[_text(a["x"], a["y"] + 0.8, 0.8, label, 0.5)],
+                       spheres=[{"pose": _pose(a["x"], a["y"], 0.35),
+                                 "size": _p(0.7, 0.7, 0.7), "color": _rgba(col)}])
+    out: list[tuple[Any, Any]] = []
+    if a["goals"]:
+        out.append((("goals", k, a["progress"]), goals))
+    out.append((None, agent))
+    return out
 
-    by_outcome: dict[str, list[dict]] = {}
-    for s, r, outcome in f.links:
-        (x0, y0), (x1, y1) = link_ends(f, s, r)
-        by_outcome.setdefault(outcome, []).extend([_p(x0, y0, 0.6), _p(x1, y1, 0.6)])
-    link_lines = [_line(pts, COLOURS[o], 0.12 if o != "idle" else 0.04)
-                  for o, pts in sorted(by_outcome.items())]
-    legend = [_text(g + 1.5, g - 1 - i * 0.9, 0, o, 0.5, COLOURS[o][:3] + (1.0,))
-              for i, o in enumerate(OUTCOMES)]
-    ents.append(_entity("links", ns, lines=link_lines, texts=legend))
-    ent = ents[-1]
-    ent["metadata"] = [{"key": f"{s}:{r}", "value": o} for s, r, o in f.links]
+
+@dataclass(frozen=True)
+class Prims:
+    """An entity given as primitives with cache keys (many, each the same step after step)."""
+
+    eid: str
+    lists: dict[str, list[tuple[Any, Any]]]
+
+    def build(self, ns: int) -> dict[str, Any]:
+        return _entity(self.eid, ns, **{k: [fn() for _, fn in v]
+                                        for k, v in self.lists.items()})
+
+    def json(self, ns: int, cache: dict[Any, str]) -> str:
+        shell = _entity(self.eid, ns, **{k: [] for k in self.lists})
+        text = _enc(shell)
+        for k, items in self.lists.items():
+            parts = []
+            for key, fn in items:
+                frag = cache.get(key)
+                if frag is None:
+                    frag = cache[key] = _enc(fn())
+                parts.append(frag)
+            text = text.replace(f'"{k}":[]', f'"{k}":[' + ",".join(parts) + "]", 1)
+        return text
+
+
+def scene_update(f: Frame, ns: int) -> dict[str, Any]:
+    """One frame as a foxglove.SceneUpdate message (JSON-ready dict)."""
+    ents = _static_entities(f, ns)
+    for _, build in _dynamic_entities(f, ns):
+        ents.append(build.build(ns) if isinstance(build, Prims) else build(ns))
     return {"deletions": [], "entities": ents}
+
+
+_TS_NS = 1234567891_987654321  # placeholder stamp of the cached static entities
+_TS_JSON = json.dumps(stamp(_TS_NS), separators=(",", ":"))
+_enc = json.JSONEncoder(separators=(",", ":"), check_circular=False).encode
+
+
+def scene_json(f: Frame, ns: int, cache: dict[Any, str]) -> bytes:
+    """:func:`scene_update` serialised, the static entities encoded once per ``cache`` (one
+    per episode): a step costs what changes, not the grid."""
+    static = cache.get("static")
+    if static is None:
+        static = cache["static"] = ",".join(_enc(e) for e in _static_entities(f, _TS_NS))
+    ts = _enc(stamp(ns))
+    parts = [static.replace(_TS_JSON, ts)]
+    for key, build in _dynamic_entities(f, ns):
+        if isinstance(build, Prims):
+            parts.append(build.json(ns, cache))
+            continue
+        if key is None:
+            parts.append(_enc(build(ns)))
+            continue
+        text = cache.get(key)
+        if text is None:
+            if len(cache) > 4096:  # moving CP objects: keys rarely repeat
+                cache.clear()
+                cache["static"] = static
+            text = cache[key] = _enc(build(_TS_NS))
+        parts.append(text.replace(_TS_JSON, ts))
+    return ('{"deletions":[],"entities":[' + ",".join(parts) + "]}").encode()
 
 
 def _cell_xy(g: int):

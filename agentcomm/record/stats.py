@@ -102,7 +102,9 @@ def summary(rec: Recording) -> dict[str, Any]:
     duration = (rec.end_ns - rec.start_ns) / 1e9 if rec.start_ns is not None else 0.0
     return {
         "file": str(rec.path), "size_bytes": st.size, "finished": st.finished,
-        "stopped": st.stopped, "chunks": st.chunks, "messages": st.messages,
+        "state": st.state, "stopped": st.stopped,
+        "lost": [[x.start, x.end, x.why] for x in st.lost],
+        "chunks": st.chunks, "messages": st.messages,
         "start": _iso(rec.start_ns), "end": _iso(rec.end_ns), "duration_s": duration,
         "run": rec.run,
         "conditions": [{"task": t, "method": m, "condition": c, "episodes": n}

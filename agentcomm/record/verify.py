@@ -202,12 +202,21 @@ def _seeded(rec: Recording, g, ids: list[int], scratch: Path) -> list[EpisodeChe
         c = EpisodeCheck(e, seeds[j], settings[j].label(), g.recorded_method, "seeded",
                          recorded_scores=_scores(ep),
                          replayed_scores={k: float(v[j]) for k, v in result.scores.items()})
+        # An episode cut off (the recorder or proxy killed) is compared up to where its
+        # records end; its last step may be partly written.
+        cut = None if ep.end is not None else max(
+            (x["step"] for k in ("tx", "rx", "truth", "decisions") for x in getattr(ep, k)),
+            default=-1)
         for kind in ("tx", "rx", "truth", "decisions"):
             recorded = _strip(getattr(ep, kind))
             if kind == "decisions" and not recorded:
                 continue
-            n, diffs = compare(kind, e, recorded, _strip(getattr(rp, kind)),
-                               subset=kind == "truth")
+            replayed = _strip(getattr(rp, kind))
+            if cut is not None:
+                replayed = [x for x in replayed if x["step"] <= cut]
+            n, diffs = compare(kind, e, recorded, replayed, subset=kind == "truth")
+            if cut is not None:
+                diffs = [d for d in diffs if not (d.recorded is None and d.step == cut)]
             c.compared[kind] = n
             c.differences += diffs
         out.append(c)

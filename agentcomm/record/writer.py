@@ -35,7 +35,7 @@ from mcap.writer import CompressionType, Writer
 from agentcomm.channel import rules
 from agentcomm.record import schemas as S
 from agentcomm.record.foxglove import SCENE_UPDATE
-from agentcomm.record.scene import Scene, link_outcome, scene_update
+from agentcomm.record.scene import Scene, link_outcome, scene_json
 from agentcomm.record.twin import legacy_truth, truth_record, wire_json
 from agentcomm.settings import ChannelSettings
 
@@ -521,7 +521,7 @@ class Recorder:
                 handed = {}
             frame = ep.scene.frame(int(step), legacy_truth(body), outcomes, handed)
             self._put(self._channels[S.TOPIC_SCENE], now,
-                      _dumps_plain(scene_update(frame, now)).encode())
+                      scene_json(frame, now, ep.scene.cache))
 
     def on_episode_end(self, episode: int, data: dict[str, Any] | None = None,
                        load: Any = None) -> None:

@@ -41,8 +41,8 @@ def test_info_json(nav_loss):
 def test_info_table(nav_loss):
     res = runner.invoke(app, ["info", str(nav_loss)])
     assert res.exit_code == 0, res.output
-    for word in ("finished (indexed)", "/agentcomm/channel/tx", "coordinator:agent2",
-                 "delay p50", "performance", "latency_ms=80.0,loss=0.6"):
+    for word in ("finished (indexed;", "chunk CRCs verified", "/agentcomm/channel/tx",
+                 "coordinator:agent2", "delay p50", "performance", "latency_ms=80.0,loss=0.6"):
         assert word in res.stdout, word
 
 

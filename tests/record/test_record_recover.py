@@ -75,16 +75,83 @@ def test_truncated_file_recovers_every_complete_chunk(tmp_path, many_chunks, cut
     assert Recording.load(res.output).status.finished
 
 
-def test_corrupt_chunk_stops_reading_there(tmp_path, many_chunks):
-    ends = _chunk_ends(many_chunks)
+def _per_chunk(path: Path) -> dict[int, int]:
+    """Messages per chunk offset."""
+    from mcap.records import Message
+
+    from agentcomm.record.walk import walk
+    out: dict[int, int] = {}
+    for pos, r in walk(path):
+        if isinstance(r, Message):
+            out[pos] = out.get(pos, 0) + 1
+    return out
+
+
+def _chunks(path: Path):
+    with open(path, "rb") as f:
+        return sorted(make_reader(f).get_summary().chunk_indexes,
+                      key=lambda c: c.chunk_start_offset)
+
+
+@pytest.mark.parametrize("damage", ["zeros", "one-bit", "length-field"])
+def test_a_damaged_chunk_is_skipped_and_every_intact_one_kept(tmp_path, many_chunks, damage):
+    chunks = _chunks(many_chunks)
+    per = _per_chunk(many_chunks)
+    victim = chunks[2]
+    s, n = victim.chunk_start_offset, victim.chunk_length
     data = bytearray(many_chunks.read_bytes())
-    mid = (ends[1] + ends[2]) // 2  # inside chunk 3's compressed bytes
-    data[mid : mid + 64] = bytes(64)
+    if damage == "zeros":
+        data[s + n // 2: s + n // 2 + 64] = bytes(64)
+    elif damage == "one-bit":
+        data[s + n - 20] ^= 0x10  # one flipped bit in the compressed records
+    else:
+        data[s + 5] ^= 0x40  # the record's length field: framing lost until the next chunk
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
     res = recover(bad, tmp_path / "fixed.mcap")
-    assert res.status.chunks == 2 and "corrupt" in res.status.stopped
-    assert res.messages == sum(1 for _ in messages(res.output))
+    total = sum(per.values())
+    assert res.messages == total - per[s] == sum(1 for _ in messages(res.output))
+    assert res.status.chunks == len(chunks) - 1
+    (lost,) = res.lost
+    assert lost.start == s
+    # the range lost ends where the next intact record begins (its message indexes are not
+    # data): at most the chunk and its message indexes
+    assert s + n <= lost.end <= s + n + victim.message_index_length
+    assert Recording.load(res.output).status.finished
+    info = CliRunner().invoke(app, ["info", str(bad), "--json"])
+    assert info.exit_code == 0
+    doc = json.loads(info.stdout)
+    assert doc["state"].startswith("DAMAGED") and "killed" not in doc["state"]
+    assert doc["lost"] == [[lost.start, lost.end, lost.why]]
+    rec = CliRunner().invoke(app, ["recover", str(bad), "-o", str(tmp_path / "r2.mcap")])
+    assert rec.exit_code == 0 and f"bytes {s:,}-{lost.end:,}" in " ".join(rec.stderr.split())
+
+
+def test_info_tells_a_corrupt_index_from_a_killed_recorder(tmp_path, many_chunks):
+    import struct
+
+    data = bytearray(many_chunks.read_bytes())
+    # the footer's summary_start: its first field, 20 bytes before the closing magic
+    summary_start = struct.unpack_from("<Q", data, len(data) - 8 - 20)[0]
+    ci = _chunks(many_chunks)[3]
+    # find that chunk index record in the summary and flip a byte of its offset
+    needle = struct.pack("<QQ", ci.message_start_time, ci.message_end_time) + struct.pack(
+        "<Q", ci.chunk_start_offset)
+    at = data.index(needle, summary_start)
+    data[at + 16] ^= 0x01
+    bad = tmp_path / "index.mcap"
+    bad.write_bytes(bytes(data))
+    runner = CliRunner()
+    doc = json.loads(runner.invoke(app, ["info", str(bad), "--json"]).stdout)
+    assert doc["state"].startswith("CORRUPT INDEX") and "summary CRC" in doc["state"]
+    assert doc["messages"] == sum(_per_chunk(many_chunks).values())  # the data is all there
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(many_chunks.read_bytes()[: _chunk_ends(many_chunks)[2] + 50])
+    doc = json.loads(runner.invoke(app, ["info", str(cut), "--json"]).stdout)
+    assert doc["state"].startswith("UNFINISHED: the recorder was killed")
+    good = json.loads(runner.invoke(app, ["info", str(many_chunks), "--json"]).stdout)
+    assert good["state"].startswith("finished (indexed;") and "chunk CRCs verified" in \
+        good["state"]
 
 
 def test_cli_recover_and_info_warning(tmp_path, many_chunks):
@@ -127,17 +194,18 @@ def test_sigkill_of_a_recorder_loses_at_most_about_a_second(tmp_path):
                             stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().strip() == "start"
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 60
         status = ScanStatus()
+        ended = False
         while time.monotonic() < deadline:
             if path.exists() and path.stat().st_size > 0:
                 status = ScanStatus()
-                for _ in scan(path, status):
-                    pass
-                if status.chunks >= 2:
-                    break
+                ended = sum(1 for _ in messages(path, {"/agentcomm/episode/end"},
+                                                status=status)) > 0
+                if status.chunks >= 2 and ended:  # an episode is on disk (a loaded host
+                    break                          # may take seconds per episode)
             time.sleep(0.1)
-        assert status.chunks >= 2, "the recorder did not flush chunks while running"
+        assert status.chunks >= 2 and ended, "the recorder did not flush chunks while running"
         time.sleep(0.5)
         os.kill(proc.pid, signal.SIGKILL)
         killed_at = time.time_ns()

@@ -82,7 +82,8 @@ def test_cp_scene_shows_objects_team_and_detections(tmp_path):
     rec = Recording.load(path)
     for (_, upd), row in zip(_scenes(path), rec.episodes[0].truth, strict=True):
         cp = _entity(upd, "cp")
-        assert len(cp["cubes"]) == len(set(row["objects"])) + len(row["team"])
+        assert len(_entity(upd, "objects")["cubes"]) == len(set(row["objects"]))
+        assert len(cp["cubes"]) == len(row["team"])
         assert len(cp["spheres"]) == sum(len(d) for d in row["detections"])
 
 
