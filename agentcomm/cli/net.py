@@ -13,6 +13,7 @@ import typer
 from rich.markup import escape
 
 from agentcomm.cli import options as opt
+from agentcomm.cli import record as rec
 from agentcomm.cli.bench import explain, print_summary, settings_or_fail, warn_unused_traces
 from agentcomm.cli.output import err, fail, progress_bar
 from agentcomm.cli.security import Insecure, RunKey, role_keys  # issue 10: run keys
@@ -123,6 +124,11 @@ def up(
         show_default="runs/RUN.mcap", rich_help_panel=opt.OUTPUT_PANEL)] = None,
     no_record: Annotated[bool, typer.Option(
         "--no-record", help="do not record the run", rich_help_panel=opt.OUTPUT_PANEL)] = False,
+    # recording options (issue 12): agentcomm.cli.record / agentcomm.record.options
+    record_topics: rec.RecordTopics = None, record_exclude: rec.RecordExclude = None,
+    compression: rec.Compression = "zstd", chunk_size: rec.ChunkSize = None,
+    split_size: rec.SplitSize = None, split_duration: rec.SplitDuration = None,
+    force: rec.Force = False,
     debug: opt.Debug = False,
     run_key: RunKey = None, insecure: Insecure = False,
 ) -> None:
@@ -176,11 +182,20 @@ def up(
              f"{settings.n_agents}: agentcomm security init DIR --agents {settings.n_agents}")
     if insecure:
         warn_insecure(f"run {run}")
+    # --- recording (issue 12) ---
+    record_opts = rec.record_options(record_topics, record_exclude, compression, chunk_size,
+                                     split_size, split_duration, force)
+    if record is not None and "proxy" in wanted:
+        rec.refuse_overwrite(record, record_opts)
+        if not as_json:
+            err.print(f"recording {record} (open it in Foxglove; docs/foxglove.md)")
+    # ---
     opts = UpOptions(settings=settings, run=run, roles=wanted,
                      listen=tuple(listen or ()), connect=tuple(connect or ()),
                      concurrency=concurrency, clock=clock, timeout=timeout,
                      given=tuple(given), record=record, insecure=insecure,
-                     master=None if master is None else master[0])
+                     master=None if master is None else master[0],
+                     record_args=tuple(record_opts.to_args()))
     from agentcomm.protocol.plan import plan_episodes
     total = len(plan_episodes(settings))
     with progress_bar(total, "episodes", quiet=as_json) as bar:
@@ -198,7 +213,9 @@ def up(
     results = outcome.results
     if as_json:
         from agentcomm.bench.results import json_document
-        sys.stdout.write(json.dumps(json_document(results, processes=outcome.processes)) + "\n")
+        doc = json_document(results, processes=outcome.processes)
+        doc["recording"] = rec.recording_doc(record if "proxy" in wanted else None)
+        sys.stdout.write(json.dumps(doc) + "\n")
         _exit(0)
     print_summary(results, title="agentcomm up")
     if record is not None:
@@ -208,6 +225,8 @@ def up(
     explain(results, next_step=nxt, recording=record)
     err.print(f"{len(results.episodes)} episodes through {len(outcome.processes)} processes "
               f"in {results.seconds:.2f} s (run {opts.run})")
+    if record is not None and "proxy" in wanted:
+        err.print(f"recorded {rec.recording_doc(record)['files_text']}")
 
 
 @opt.flags(run=opt.UP_DEFAULTS, channel=True)
@@ -354,16 +373,27 @@ def proxy(
     observer: Annotated[str | None, typer.Option(
         "--observer", help="package.module:factory returning a ProxyObserver")] = None,
     run_key: RunKey = None, insecure: Insecure = False,
+    # recording options (issue 12): agentcomm.cli.record / agentcomm.record.options
+    record_topics: rec.RecordTopics = None, record_exclude: rec.RecordExclude = None,
+    compression: rec.Compression = "zstd", chunk_size: rec.ChunkSize = None,
+    split_size: rec.SplitSize = None, split_duration: rec.SplitDuration = None,
+    force: rec.Force = False,
 ) -> None:
     """The channel proxy role: impairs every copy on the wire (and records)."""
     _zenoh_config(zenoh_config)
     from agentcomm.protocol.hooks import load_observer
     from agentcomm.roles import proxy as proxy_mod
+    record_opts = rec.record_options(record_topics, record_exclude, compression, chunk_size,
+                                     split_size, split_duration, force)
     try:
         settings = channel.settings()
         if record is not None:
             check_output_file(record, "--record")
-        obs = load_observer(observer, record, run)
+        if record is not None and observer is None:  # the recorder, with its options
+            from agentcomm.record import make_proxy_observer
+            obs = make_proxy_observer(run=run, path=record, options=record_opts)
+        else:
+            obs = load_observer(observer, record, run)
     except (SettingsError, ValueError, TypeError, OutputPathError) as exc:
         fail(str(exc))
     claims = {} if settings.is_clean() else {"channel": settings.to_dict()}

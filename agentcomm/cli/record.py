@@ -21,6 +21,60 @@ from agentcomm.record import schemas as S
 from agentcomm.record.reader import Recording, RecordingError, ScanStatus, messages
 
 File = Annotated[Path, typer.Argument(help="an agentcomm .mcap recording", show_default=False)]
+
+# --- recording options (the flags of `up` and `proxy`; agentcomm.record.options) ----------------
+RecordTopics = Annotated[list[str] | None, typer.Option(
+    "--record-topics", help="record only topics matching this glob (repeatable), e.g. "
+                            "'/agentcomm/channel/*'; default every topic")]
+RecordExclude = Annotated[list[str] | None, typer.Option(
+    "--record-exclude", help="leave out topics matching this glob (repeatable), e.g. "
+                             "/agentcomm/scene or '/agentcomm/wire/*'")]
+Compression = Annotated[str, typer.Option(
+    "--compression", help="chunk compression: zstd | lz4 | none")]
+ChunkSize = Annotated[str | None, typer.Option(
+    "--chunk-size", help="chunk size before compression, e.g. 4MiB (default 1MiB)")]
+SplitSize = Annotated[str | None, typer.Option(
+    "--split-size", help="start a new file NAME.NNNN.mcap past this size, e.g. 100MiB")]
+SplitDuration = Annotated[float | None, typer.Option(
+    "--split-duration", help="start a new file NAME.NNNN.mcap every SECONDS of recording")]
+Force = Annotated[bool, typer.Option(
+    "--force", help="overwrite an existing recording at the --record path")]
+
+
+def record_options(topics, exclude, compression, chunk_size, split_size, split_duration,
+                   force):
+    """RecordOptions from the flags, or a one-line error naming the fix (exit 2)."""
+    from agentcomm.record.options import RecordOptionError, options
+
+    try:
+        return options(topics, exclude, compression, chunk_size, split_size, split_duration,
+                       force)
+    except RecordOptionError as exc:
+        fail(str(exc))
+
+
+def recording_doc(path: str | None) -> dict[str, Any] | None:
+    """Where a run was recorded, for `up --json` (every file of a split set)."""
+    from agentcomm.record.options import parts_of
+
+    if path is None:
+        return None
+    files = [str(p) for p in parts_of(Path(path)) if p.exists()]
+    return {"path": path, "files": files,
+            "files_text": path if files == [path] else (
+                f"{path} as {len(files)} files, {Path(files[0]).name} to {Path(files[-1]).name}"
+                if files else f"{path} (no file written)")}
+
+
+def refuse_overwrite(path: str | None, opts) -> None:
+    """Exit 2 if recording to ``path`` would overwrite a file and --force was not given."""
+    from agentcomm.record.options import existing
+
+    if path is None or opts.force:
+        return
+    taken = existing(Path(path))
+    if taken:
+        fail(f"{taken[0]} exists: give --force to overwrite it, or another --record PATH")
 Json = Annotated[bool, typer.Option("--json", help="print one JSON document on stdout, only")]
 
 

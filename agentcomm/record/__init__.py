@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from agentcomm.record.options import RecordOptions
 from agentcomm.record.writer import Recorder
 
 
@@ -13,12 +14,15 @@ def default_path(run: str) -> Path:
     return Path("runs") / f"{run}.mcap"
 
 
-def make_proxy_observer(run: str, path: str | Path | None = None, **meta: Any) -> Recorder:
+def make_proxy_observer(run: str, path: str | Path | None = None,
+                        options: RecordOptions | None = None, **meta: Any) -> Recorder:
     """The factory ``agentcomm proxy --record PATH`` loads (agentcomm/protocol/hooks.py): a Recorder
     writing ``path`` (default ``runs/<run>.mcap``), stamped with wall-clock time."""
     target = Path(path) if path else default_path(run)
     try:
-        return Recorder(target, run={"run": run, "mode": "networked", **meta})
+        return Recorder(target, run={"run": run, "mode": "networked", **meta}, options=options)
+    except FileExistsError as exc:
+        raise ValueError(str(exc)) from None
     except OSError as exc:  # the proxy reports ValueErrors as clean errors
         raise ValueError(f"cannot record to {target}: {exc.strerror or exc}; give a writable "
                          "--record PATH or --no-record") from None

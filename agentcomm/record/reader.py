@@ -17,6 +17,7 @@ from typing import Any
 from mcap.records import Channel, Message, Metadata, Schema
 
 from agentcomm.record import schemas as S
+from agentcomm.record.options import parts_of
 from agentcomm.record.twin import legacy_truth, raw_bytes
 from agentcomm.record.walk import Integrity, Lost, walk
 
@@ -40,9 +41,19 @@ class ScanStatus:
     lost: list[Lost] = field(default_factory=list)  # byte ranges that could not be read
     integrity: Integrity = field(default_factory=Integrity)
 
+    #: A split recording: (file name, what its walk found) per part.
+    parts: list[tuple[str, Integrity]] = field(default_factory=list)
+
     @property
     def state(self) -> str:
-        return self.integrity.state()
+        if len(self.parts) <= 1:
+            return self.integrity.state()
+        bad = [f"{name}: {integ.state()}" for name, integ in self.parts if not integ.intact]
+        if bad:
+            return "; ".join(bad)
+        crcs = sum(integ.chunk_crcs for _, integ in self.parts)
+        return (f"finished (a set of {len(self.parts)} files, each indexed; {crcs} chunk CRCs "
+                "verified)")
 
 
 @dataclass(frozen=True)
@@ -68,6 +79,8 @@ class Msg:
 
 def check_file(path: str | Path) -> Path:
     p = Path(path)
+    if not p.exists() and parts_of(p) != [p]:
+        return check_file(parts_of(p)[0]) and p  # a split recording, named by its set
     if not p.exists():
         raise RecordingError(f"{p}: no such file (record one with `agentcomm up ... --record {p}`)")
     if p.is_dir():
@@ -129,7 +142,37 @@ def has_footer(path: str | Path) -> bool:
 def messages(path: str | Path, topics: set[str] | None = None,
              status: ScanStatus | None = None, metadata: dict[str, dict] | None = None
              ) -> Iterator[Msg]:
-    """Messages (optionally of some topics only); ``metadata`` collects Metadata records."""
+    """Messages (optionally of some topics only); ``metadata`` collects Metadata records.
+
+    A split recording (``NAME.0000.mcap``, ``NAME.0001.mcap``, ...; given by its name or any
+    part) is read as one, part after part; ``status`` then sums them up."""
+    parts = parts_of(path)
+    if len(parts) == 1:
+        yield from _messages(parts[0], topics, status, metadata)
+        return
+    total = status if status is not None else ScanStatus()
+    for i, part in enumerate(parts):
+        st = ScanStatus()
+        yield from _messages(part, topics, st, metadata)
+        _merge(total, st, part, first=i == 0)
+
+
+def _merge(total: ScanStatus, part: ScanStatus, path: Path, first: bool) -> None:
+    total.size += part.size
+    total.chunks += part.chunks
+    total.messages += part.messages
+    total.finished = part.finished if first else total.finished and part.finished
+    total.data_complete = part.data_complete if first else (total.data_complete
+                                                            and part.data_complete)
+    total.lost += part.lost
+    total.integrity = part.integrity
+    total.parts.append((path.name, part.integrity))
+    problems = [f"{name}: {integ.state()}" for name, integ in total.parts if not integ.intact]
+    total.stopped = "; ".join(problems) if problems else None
+
+
+def _messages(path: Path, topics: set[str] | None, status: ScanStatus | None,
+              metadata: dict[str, dict] | None) -> Iterator[Msg]:
     channels: dict[int, Channel] = {}
     for rec in scan(path, status):
         if isinstance(rec, Message):

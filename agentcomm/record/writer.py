@@ -35,12 +35,15 @@ from mcap.writer import CompressionType, Writer
 from agentcomm.channel import rules
 from agentcomm.record import schemas as S
 from agentcomm.record.foxglove import SCENE_UPDATE
+from agentcomm.record.options import RecordOptions, existing, part_path
 from agentcomm.record.scene import Scene, link_outcome, scene_json
 from agentcomm.record.twin import legacy_truth, truth_record, wire_json
 from agentcomm.settings import ChannelSettings
 
 log = logging.getLogger(__name__)
 CHUNK_SIZE = 1 << 20
+_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE}
 #: Fields of a result record that are task scores (the rest is load and labels).
 SCORE_KEYS = ("performance", "precision", "recall")
 #: Step numbers passed to ``clock`` for an episode's start and end records.
@@ -271,14 +274,20 @@ class Recorder:
     def __init__(self, path: str | Path, *, run: dict[str, Any] | None = None,
                  chunk_size: int = CHUNK_SIZE, flush_interval: float = FLUSH_INTERVAL,
                  clock: Callable[[int, int], int] | None = None, raw: bool = True,
-                 scene: bool = True, decisions: bool = True) -> None:
+                 scene: bool = True, decisions: bool = True,
+                 options: RecordOptions | None = None) -> None:
         self.path = Path(path)
         self.decisions = decisions
+        self.options = opts = options or RecordOptions(chunk_size=chunk_size, force=True)
+        if not opts.force:
+            taken = existing(self.path)
+            if taken:
+                raise FileExistsError(
+                    f"{taken[0]} exists: give --force to overwrite it, or another --record "
+                    "PATH") from None
+        self._wants = opts.wants
+        self._scene = scene and opts.wants(S.TOPIC_SCENE)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._writer = Writer(self._file, chunk_size=chunk_size,
-                              compression=CompressionType.ZSTD)
-        self._fast = _FastAppend(self._writer, chunk_size)
         self._lock = threading.Lock()
         self._clock = clock
         self._raw = raw
@@ -289,31 +298,70 @@ class Recorder:
         self.messages = 0
         self._episodes: dict[int, _Episode] = {}
         self._link_names: dict[tuple, list[str]] = {}
-        self._wire_channels: dict[str, int] = {}
-        self._wire_keys: dict[str, int] = {}
-        self._wire_schema: int | None = None
-        self._seq: dict[int, int] = {}
         self._specs: dict[int, dict[str, Any]] = {}
         self._summary: dict[str, Any] = {}
-
-        w = self._writer
-        w.start(profile=S.PROFILE, library=f"agentcomm {package_versions().get('agentcomm', '')}")
-        self._channels: dict[str, int] = {}
-        for topic, (name, schema) in {**S.SCHEMAS, S.TOPIC_SCENE: SCENE_UPDATE}.items():
-            if topic == S.TOPIC_SCENE and not scene:
-                continue
-            sid = w.register_schema(name=name, encoding="jsonschema", data=S.schema_bytes(schema))
-            self._channels[topic] = w.register_channel(topic=topic, message_encoding="json",
-                                                       schema_id=sid)
-        meta = {"format_version": S.FORMAT_VERSION, "versions": package_versions(),
-                "platform": platform.platform(), "argv": sys.argv, "pid": os.getpid(),
-                "created_ns": time.time_ns(), **(_jsonable(run) if run else {})}
-        w.add_metadata(S.RUN_METADATA, {k: v if isinstance(v, str) else _dumps(v)
-                                        for k, v in meta.items()})
+        self._run_meta = {"format_version": S.FORMAT_VERSION, "versions": package_versions(),
+                          "platform": platform.platform(), "argv": sys.argv,
+                          "pid": os.getpid(), "created_ns": time.time_ns(),
+                          **(_jsonable(run) if run else {})}
+        #: The files written (one, or the parts of a split recording).
+        self.paths: list[Path] = []
+        self._wire_key_of: dict[str, str] = {}
+        self._open_part()
         self.flush()
         self._stop = threading.Event()
         self._timer = threading.Thread(target=self._flush_loop, name="mcap-flush", daemon=True)
         self._timer.start()
+
+    def _open_part(self) -> None:
+        """Open the next file (the only one unless splitting) and register every channel."""
+        opts = self.options
+        target = part_path(self.path, len(self.paths)) if opts.split else self.path
+        self.paths.append(target)
+        self._file = open(target, "wb")  # noqa: SIM115 - closed in close()/_rotate()
+        self._writer = w = Writer(self._file, chunk_size=opts.chunk_size,
+                                  compression=_COMPRESSION[opts.compression])
+        self._fast = _FastAppend(w, opts.chunk_size)
+        self._wire_channels: dict[str, int] = {}
+        self._wire_keys: dict[str, int] = {}
+        self._wire_schema: int | None = None
+        self._seq: dict[int, int] = {}
+        self._part_start: int | None = None
+        self._puts = 0
+        w.start(profile=S.PROFILE, library=f"agentcomm {package_versions().get('agentcomm', '')}")
+        self._channels: dict[str, int] = {}
+        for topic, (name, schema) in {**S.SCHEMAS, S.TOPIC_SCENE: SCENE_UPDATE}.items():
+            if not self._wants(topic) or (topic == S.TOPIC_SCENE and not self._scene):
+                continue
+            sid = w.register_schema(name=name, encoding="jsonschema", data=S.schema_bytes(schema))
+            self._channels[topic] = w.register_channel(topic=topic, message_encoding="json",
+                                                       schema_id=sid)
+        meta = dict(self._run_meta)
+        if opts.split:
+            meta["part"] = len(self.paths) - 1
+            meta["set"] = self.path.name
+        w.add_metadata(S.RUN_METADATA, {k: v if isinstance(v, str) else _dumps(v)
+                                        for k, v in meta.items()})
+
+    def _maybe_split(self, log_time: int) -> None:
+        """Called with the lock held before a write: start a new part when this one is full
+        (``split_size`` bytes) or long enough (``split_duration`` seconds of log time)."""
+        opts = self.options
+        if self._part_start is None:
+            self._part_start = log_time
+        full = False
+        if opts.split_duration is not None:
+            full = log_time - self._part_start >= opts.split_duration * 1e9
+        if not full and opts.split_size is not None:
+            self._puts += 1
+            if self._puts % 64 == 0:  # tell() is a system call: not on every message
+                # Bytes on disk: a part ends past the size by at most a chunk (compressed).
+                full = self._file.tell() >= opts.split_size
+        if full:
+            self._writer.finish()
+            self._file.close()
+            self._open_part()
+            self._part_start = log_time
 
     # --- plumbing -----------------------------------------------------------------------------
     def _now(self, episode: int, step: int) -> int:
@@ -323,6 +371,9 @@ class Recorder:
         with self._lock:
             if self._closed:
                 return
+            if self.options.split:
+                self._maybe_split(log_time)
+                channel_id = self._current_id(channel_id)
             self._seq[channel_id] = self._fast.add(channel_id, log_time, [data],
                                                    self._seq.get(channel_id, 0))
             self.messages += 1
@@ -334,6 +385,9 @@ class Recorder:
         with self._lock:
             if self._closed:
                 return
+            if self.options.split:
+                self._maybe_split(log_time)
+                channel_id = self._current_id(channel_id)
             self._seq[channel_id] = self._fast.add(channel_id, log_time, datas,
                                                    self._seq.get(channel_id, 0))
             self.messages += len(datas)
@@ -341,8 +395,29 @@ class Recorder:
             if time.monotonic() - self._last_flush >= self._interval:
                 self._flush_locked()
 
+    def _current_id(self, channel_id: Any) -> int:
+        """Channel ids are per file: writes name their channel by topic (a str) when
+        splitting, resolved here in the part being written."""
+        if isinstance(channel_id, str):
+            cid = self._channels.get(channel_id)
+            if cid is None:
+                cid = self._wire_channels.get(channel_id)
+            if cid is None:
+                cid = self._register_wire(channel_id)
+            return cid
+        return channel_id
+
+    def _cid(self, topic: str) -> int | str | None:
+        """What ``_put`` takes for a topic (None: not recorded)."""
+        cid = self._channels.get(topic)
+        if cid is None:
+            return None
+        return topic if self.options.split else cid
+
     def _json(self, topic: str, log_time: int, obj: dict[str, Any]) -> None:
-        self._put(self._channels[topic], log_time, _dumps(obj).encode())
+        cid = self._cid(topic)
+        if cid is not None:
+            self._put(cid, log_time, _dumps(obj).encode())
 
     def _flush_locked(self) -> None:
         flush = getattr(self._writer, "flush", None)
@@ -397,7 +472,7 @@ class Recorder:
         body = {"episode": int(episode), "seed": int(seed), **_settings_dict(settings or {})}
         self._run_summary(body)
         self._json(S.TOPIC_EPISODE_START, self._now(episode, START_STEP), body)
-        if S.TOPIC_SCENE in self._channels and isinstance(body.get("task"), dict):
+        if self._scene and isinstance(body.get("task"), dict):
             try:
                 ep.scene = Scene(body)
             except (ValueError, TypeError, KeyError) as exc:  # a task we cannot rebuild
@@ -426,6 +501,9 @@ class Recorder:
             ep.tx_flags = (((reason != rules.NOT_SENT) & ~fly).any(axis=1).tolist(),
                            (fly & (kept < n)).any(axis=1).tolist(),
                            (fly & (arrival > step)).any(axis=1).tolist())
+        cid = self._cid(S.TOPIC_TX)
+        if cid is None:  # not recorded (--record-exclude)
+            return
         rs, ks = reason[idx].tolist(), _row(tx.kept, 2)[idx].tolist()
         ns, bs = _row(tx.n, 2)[idx].tolist(), _row(tx.bits, 2)[idx].tolist()
         arr = _row(tx.arrival, 2)[idx].tolist()
@@ -448,7 +526,7 @@ class Recorder:
                 episode, step, names[li], s, rcv, c,
                 "sent" if r == rules.IN_FLIGHT else "dropped", rules.REASONS[r], nn, k, b, a,
                 a - step if a >= 0 else -1, flags)).encode())
-        self._put_many(self._channels[S.TOPIC_TX], self._now(episode, step), out)
+        self._put_many(cid, self._now(episode, step), out)
 
     def on_deliver(self, episode: int, step: int, delivery, topology) -> None:
         present = _row(delivery.present, 1)
@@ -467,6 +545,9 @@ class Recorder:
         dim = int(np.asarray(delivery.content).shape[-1])
         episode, step = int(episode), int(step)
         scene = ep is not None and ep.scene is not None
+        cid = self._cid(S.TOPIC_RX)
+        if cid is None and not scene:  # not recorded (--record-exclude)
+            return
         if scene:
             n_links = len(links)
             corrupt_of = [False] * n_links
@@ -493,7 +574,8 @@ class Recorder:
             out.append((self._RX % (
                 episode, step, names[li], s, rcv, c, event, ss, step - ss if p else -1, k, a,
                 d, corrupted, ",".join(flags))).encode())
-        self._put_many(self._channels[S.TOPIC_RX], self._now(episode, step), out)
+        if cid is not None:
+            self._put_many(cid, self._now(episode, step), out)
         if scene:
             ep.rx_step = step
             ep.rx_flags = (present.tolist(), _row(delivery.stale, 1).tolist(), corrupt_of,
@@ -513,15 +595,16 @@ class Recorder:
     def on_truth(self, episode: int, step: int, truth: dict[str, Any]) -> None:
         body = {**truth_record(truth), "episode": int(episode), "step": int(step)}
         now = self._now(episode, step)
-        self._put(self._channels[S.TOPIC_TRUTH], now, _dumps_plain(body).encode())
+        cid = self._cid(S.TOPIC_TRUTH)
+        if cid is not None:
+            self._put(cid, now, _dumps_plain(body).encode())
         ep = self._episodes.get(int(episode))
         if ep is not None and ep.scene is not None:
             outcomes, handed = ep.outcomes(int(step), ep.scene.task.topology.links)
             if ep.scene.name == "cp":  # detection grids, not directives
                 handed = {}
             frame = ep.scene.frame(int(step), legacy_truth(body), outcomes, handed)
-            self._put(self._channels[S.TOPIC_SCENE], now,
-                      scene_json(frame, now, ep.scene.cache))
+            self._put(self._cid(S.TOPIC_SCENE), now, scene_json(frame, now, ep.scene.cache))
 
     def on_episode_end(self, episode: int, data: dict[str, Any] | None = None,
                        load: Any = None) -> None:
@@ -551,21 +634,34 @@ class Recorder:
         cid = self._wire_keys.get(key)
         if cid is None:
             topic = S.wire_topic(key)
-            cid = self._wire_channels.get(topic)
-            if cid is None:
+            if not self._wants(topic):
+                cid = -1
+            elif self.options.split:
+                cid = topic  # resolved in the part being written (_current_id)
+                self._wire_key_of[topic] = key
+            else:
                 with self._lock:
                     if self._closed:
                         return
-                    if self._wire_schema is None:
-                        name, schema = S.WIRE_SCHEMA
-                        self._wire_schema = self._writer.register_schema(
-                            name=name, encoding="jsonschema", data=S.schema_bytes(schema))
-                    cid = self._writer.register_channel(
-                        topic=topic, message_encoding="json", schema_id=self._wire_schema,
-                        metadata={"key": key})
-                self._wire_channels[topic] = cid
+                    cid = self._wire_channels.get(topic)
+                    if cid is None:
+                        self._wire_key_of[topic] = key
+                        cid = self._register_wire(topic)
             self._wire_keys[key] = cid
+        if cid == -1:
+            return
         self._put(cid, self._now(episode, step), wire_json(key, bytes(payload)))
+
+    def _register_wire(self, topic: str) -> int:
+        """A wire channel in the current file (lock held)."""
+        if self._wire_schema is None:
+            name, schema = S.WIRE_SCHEMA
+            self._wire_schema = self._writer.register_schema(
+                name=name, encoding="jsonschema", data=S.schema_bytes(schema))
+        cid = self._wire_channels[topic] = self._writer.register_channel(
+            topic=topic, message_encoding="json", schema_id=self._wire_schema,
+            metadata={"key": self._wire_key_of.get(topic, "")})
+        return cid
 
     def _run_summary(self, start: dict[str, Any]) -> None:
         """Run-level facts gathered from the episode starts (written at close)."""

@@ -77,6 +77,7 @@ class UpOptions:
     timeout: float = 30.0
     given: tuple[str, ...] = ()
     record: str | None = None
+    record_args: tuple[str, ...] = ()  # the proxy's recording flags (agentcomm.record.options)
     extra_env_args: list[str] = field(default_factory=list)
     insecure: bool = False        # --insecure: no run key, unauthenticated messages
     master: bytes | None = None   # the run's master key (--run-key); None: a fresh one
@@ -157,7 +158,7 @@ class Supervisor:
             common += ["--connect", e]
         wanted: list[tuple[str, str, list[str]]] = []
         if "proxy" in o.roles:
-            args = ["--record", o.record] if o.record else []
+            args = ["--record", o.record, *o.record_args] if o.record else []
             wanted.append(("proxy", "proxy", args))
         if "agent" in o.roles:
             wanted += [("agent", str(a), ["--id", str(a)]) for a in range(o.settings.n_agents)]

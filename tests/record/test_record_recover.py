@@ -16,7 +16,7 @@ from mcap.reader import make_reader
 from typer.testing import CliRunner
 
 from agentcomm.cli import app
-from agentcomm.record.reader import Recording, ScanStatus, has_footer, messages, scan
+from agentcomm.record.reader import Recording, ScanStatus, has_footer, messages
 from agentcomm.record.recover import recover
 from agentcomm.settings import ChannelSettings as C
 
@@ -260,8 +260,9 @@ def test_sigkill_of_the_proxy_mid_run_recovers(tmp_path):
         while time.monotonic() < deadline and up.poll() is None:
             if path.exists() and path.stat().st_size > 64:
                 status = ScanStatus()
-                ends = sum(1 for r in scan(path, status)
-                           if getattr(r, "topic", None) is None and hasattr(r, "channel_id"))
+                # wait for a scored episode end on disk (the result follows the proxy's end)
+                ends = sum(1 for m in messages(path, {"/agentcomm/episode/end"}, status=status)
+                           if m.json().get("scores"))
                 if status.chunks >= 2 and ends:
                     break
             time.sleep(0.2)
