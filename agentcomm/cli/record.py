@@ -548,13 +548,24 @@ def analyze(
     no_tags_file: Annotated[bool, typer.Option(
         "--no-tags-file", help="do not write the tags file")] = False,
     show: Annotated[bool, typer.Option("--list", help="also list every tag")] = False,
+    plot: Annotated[bool, typer.Option(
+        "--plot", help="write a timeline PNG per episode (links, progress, tags) and its scene")
+    ] = False,
+    plot_dir: Annotated[Path | None, typer.Option(
+        "--plot-dir", help="where --plot writes (default FILE.plots/)")] = None,
+    plot_episode: Annotated[list[int] | None, typer.Option(
+        "--plot-episode", help="--plot only this episode (repeatable)")] = None,
     as_json: Json = False,
 ) -> None:
     """Tag failure modes (waypoint loss, stale chase, ...) and count them per condition.
 
     Each tag: episode, agent, first and last step, kind, evidence (docs/recording.md). The
-    tags are written to FILE.tags.mcap as foxglove.Event messages (and with --json).
+    tags are written to FILE.tags.mcap as foxglove.Event and foxglove.Log messages (and with
+    --json). --plot draws each episode's timeline: one row per link (delivered, late, dropped,
+    stale, ...), per-agent progress, the tags as spans.
     """
+    if (plot_dir or plot_episode) and not plot:
+        fail("--plot-dir and --plot-episode apply to --plot; add --plot")
     from agentcomm.record.analyze import analyze as do_analyze
     from agentcomm.record.analyze import tags_path, write_tags
     from agentcomm.record.replay import ReplayError
@@ -586,8 +597,23 @@ def analyze(
             written = write_tags(rec, result, target)
         except OSError as exc:  # the tags are still printed below
             write_problem = f"could not write the tags file {target}: {exc}"
+    plots: list[Path] = []
+    if plot:
+        from agentcomm.record.timeline import plot_all
+        from agentcomm.record.timeline import plot_dir as default_plot_dir
+
+        pdir = plot_dir or default_plot_dir(path)
+        wanted = set(plot_episode) if plot_episode else None
+        if wanted and not wanted & set(rec.episodes):
+            fail(f"--plot-episode {sorted(wanted)}: no such episode; the file has "
+                 f"{min(rec.episodes)} to {max(rec.episodes)}")
+        try:
+            plots = plot_all(rec, result.tags, pdir, wanted)
+        except OSError as exc:
+            fail(f"cannot write plots to {pdir}: {exc}")
     if as_json:
         doc = {"file": str(path), "tags_file": str(written) if written else None,
+               "plots": [str(p) for p in plots],
                "tags": [t.as_dict() for t in result.tags],
                "frequencies": [{**f.__dict__, "fraction": f.fraction}
                                for f in result.frequencies]}
@@ -617,7 +643,11 @@ def analyze(
                                 for k, v in g.evidence.items()))
         out.print(t)
     if written:
-        err.print(f"wrote {written} ({len(result.tags)} tags as foxglove.Event)")
+        err.print(f"wrote {written} ({len(result.tags)} tags as foxglove.Event and "
+                  "foxglove.Log)")
+    if plots:
+        err.print(f"wrote {len(plots)} plots to {plots[0].parent}/ (a timeline and a scene "
+                  "per episode)")
     if write_problem:
         fail(f"{write_problem}; the results are printed above", 1)
 
