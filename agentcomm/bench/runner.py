@@ -41,6 +41,7 @@ class StepView:
     tx: Transmission
     delivery: Delivery
     actions: np.ndarray
+    received: np.ndarray | None = None  # what each agent's method decoded (the recorder)
 
 
 def run_batch(task: Task, method: Method, settings: Sequence[ChannelSettings],
@@ -94,7 +95,7 @@ def run_batch(task: Task, method: Method, settings: Sequence[ChannelSettings],
             _record(rec, task, world, obs, sources, received, actions, tx, delivery, seeds, t)
         task.advance(world, actions, t)
         if on_step is not None:
-            on_step(StepView(t, world, obs, out, tx, delivery, actions))
+            on_step(StepView(t, world, obs, out, tx, delivery, actions, received))
         sent_slots += (tx.reason != NOT_SENT).any(axis=-1).sum(axis=-1)
 
     steps = float(task.n_steps)

@@ -66,6 +66,8 @@ class Analysis:
     skipped: dict[int, str] = field(default_factory=dict)
     #: The first record the recording and a seeded replay disagree on (None: they agree).
     disagreement: str | None = None
+    #: Episodes whose recorded decisions (/agentcomm/decisions) were used.
+    recorded_decisions: int = 0
 
 
 def _check_truth(rec: Recording, group, trace) -> list[str]:
@@ -89,17 +91,38 @@ def _check_truth(rec: Recording, group, trace) -> list[str]:
     return bad
 
 
+def _use_recorded_decisions(rec: Recording, group, trace) -> int:
+    """Where the recording has each agent's decoded directive, the tags use it instead of
+    the replay's (what happened, not what would happen again); returns episodes used."""
+    if "directive" not in trace:
+        return 0
+    n = 0
+    d = trace["directive"]
+    for i, eid in enumerate(group.episodes):
+        rows = [x for x in rec.episodes[eid].decisions if x.get("role") == "agent"
+                and "directive" in x]
+        if not rows:
+            continue
+        for x in rows:
+            if 0 <= x["step"] < d.shape[1] and 0 <= x["node"] < d.shape[2]:
+                d[i, x["step"], x["node"]] = x["directive"]
+        n += 1
+    return n
+
+
 def analyze(rec: Recording, thresholds: failures.Thresholds | None = None, *,
             check: bool = True) -> Analysis:
     """Tags of every episode; ``check`` also compares every record with a replay (the tags
     describe the replay, so a recording that disagrees gets a warning)."""
     rp = replay(rec, trace=True)
+    used = 0
     tags: list[Tag] = []
     freq: list[Frequency] = []
     truth_bad: list[str] = []
     for g in rp.groups:
         task = g.task
         trace = g.result.trace
+        used += _use_recorded_decisions(rec, g, trace)
         truth_bad += _check_truth(rec, g, trace)
         raw = failures.tag_batch(trace, task.name, thresholds=thresholds,
                                  grid_size=getattr(task, "g", 20),
@@ -120,7 +143,7 @@ def analyze(rec: Recording, thresholds: failures.Thresholds | None = None, *,
                                       len({t.episode for t in mine})))
     tags.sort(key=lambda t: (t.episode, t.agent, t.first_step, t.kind))
     disagreement = verify(rec).first() if check else None
-    return Analysis(tags, freq, truth_bad, rp.skipped, disagreement)
+    return Analysis(tags, freq, truth_bad, rp.skipped, disagreement, used)
 
 
 def tags_path(path: str | Path) -> Path:

@@ -276,6 +276,19 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
         ["episode", "step"])),
 }
 
+SCHEMAS[TOPIC_DECISIONS] = ("agentcomm.Decision", _schema(
+    "agentcomm.Decision", "What one node decided at a step (recordings made in process)",
+    {**_COMMON, "node": _d(_INT, "agent id, or 65534 for the coordinator"),
+     "role": _d(_STR, "agent or coordinator"),
+     "directive": _d(_INT, "NAV, SEARCH agent: the directive cell it decoded (-1: none)"),
+     "move": _d(_INT, "NAV, SEARCH agent: 0 up, 1 down, 2 left, 3 right, 4 stay"),
+     "directives": arr(obj({"agent": _INT, "cell": _d(_INT, "-1: no directive")}),
+                       "coordinator: the cell each agent's copy points to"),
+     "own": _d(_INT, "CP agent: cells it detected itself"),
+     "received": _d(_INT, "CP agent: cells its method decoded from the others"),
+     "fused": _d(_INT, "CP agent: cells in its fused map")},
+    ["episode", "step", "node", "role"]))
+
 #: Decoded view of a wire message: header, a summary of the payload, and the exact bytes.
 WIRE_SCHEMA = ("agentcomm.WireMessage", _schema(
     "agentcomm.WireMessage",

@@ -63,6 +63,42 @@ def truth_of(task: Task, world, obs, actions, e: int, step: int) -> dict[str, An
     return out
 
 
+def decisions_of(task: Task, s: StepView, seeds: np.ndarray) -> list[list[dict[str, Any]]]:
+    """Per episode row: what each node decided at step ``s.t`` (``/agentcomm/decisions``).
+
+    NAV, SEARCH: the coordinator's directive to each agent (the cell its copy points to);
+    each agent's decoded directive (-1: none, it random-walks) and its move (0 up, 1 down,
+    2 left, 3 right, 4 stay).  CP: each agent's own detections, the cells its method decoded
+    from the others, and its fused map (cells >= 0.5)."""
+    from agentcomm.tasks.grid import DIRECTIVE_THRESHOLD, decode_directive
+    from agentcomm.wire import COORDINATOR
+
+    e = len(seeds)
+    n = task.n_agents
+    out: list[list[dict[str, Any]]] = [[] for _ in range(e)]
+    if task.name == "cp":
+        own = (s.obs >= 0.5).sum(axis=-1)
+        recv = (s.received >= 0.5).sum(axis=-1)
+        fused = (s.actions >= 0.5).sum(axis=-1)
+        for i in range(e):
+            for k in range(n):
+                out[i].append({"node": k, "role": "agent", "own": int(own[i, k]),
+                               "received": int(recv[i, k]), "fused": int(fused[i, k])})
+        return out
+    directive = decode_directive(s.received, seeds, np.arange(n), s.t)
+    content = s.out.content
+    peak = content.max(axis=-1)
+    cell = np.where(peak >= DIRECTIVE_THRESHOLD, content.argmax(axis=-1), -1)
+    links = task.topology.links
+    for i in range(e):
+        out[i].append({"node": COORDINATOR, "role": "coordinator", "directives": [
+            {"agent": int(r), "cell": int(cell[i, m])} for _, r, m in links]})
+        for k in range(n):
+            out[i].append({"node": k, "role": "agent", "directive": int(directive[i, k]),
+                           "move": int(s.actions[i, k, 0])})
+    return out
+
+
 class _Row:
     """One episode's view (E=1) of a batch's Transmission or Delivery."""
 
@@ -91,9 +127,15 @@ def run_episodes(task: Task, method: Method, settings: Sequence[ChannelSettings]
         bits_hist: list[np.ndarray] = []
         wants_truth = getattr(observer, "wants_truth", True)
 
+        wants_decisions = getattr(observer, "decisions", False) and hasattr(
+            observer, "on_decisions")
+
         def on_step(s: StepView) -> None:
             bits_hist.append(s.tx.bits)
             _observe_step(observer, topo, s.out, s.tx, s.delivery, bits_hist, ids, s.t, run)
+            if wants_decisions and s.received is not None:
+                for i, rows in enumerate(decisions_of(task, s, seeds)):
+                    observer.on_decisions(ids[i], s.t, rows)
             if wants_truth:
                 for i, ep in enumerate(ids):
                     observer.on_truth(ep, s.t, truth_of(task, s.world, s.obs, s.actions, i, s.t))

@@ -606,6 +606,15 @@ class Recorder:
             frame = ep.scene.frame(int(step), legacy_truth(body), outcomes, handed)
             self._put(self._cid(S.TOPIC_SCENE), now, scene_json(frame, now, ep.scene.cache))
 
+    def on_decisions(self, episode: int, step: int, rows: list[dict[str, Any]]) -> None:
+        """What each node decided at a step (``/agentcomm/decisions``)."""
+        cid = self._cid(S.TOPIC_DECISIONS)
+        if cid is None or not self.decisions:
+            return
+        head = {"episode": int(episode), "step": int(step)}
+        self._put_many(cid, self._now(episode, step),
+                       [_dumps({**head, **r}).encode() for r in rows])
+
     def on_episode_end(self, episode: int, data: dict[str, Any] | None = None,
                        load: Any = None) -> None:
         """End of an episode.  ``data`` is the scores (a dict with ``performance``) or, as the

@@ -252,3 +252,42 @@ def test_analyze_warns_about_a_forged_recording(tmp_path, nav_loss):
     assert res.exit_code == 0 and "disagrees with a replay" in res.stderr
     res = CliRunner().invoke(app, ["analyze", str(nav_loss), "--no-tags-file"])
     assert res.exit_code == 0 and "disagrees" not in res.stderr
+
+
+# --- decisions on record ----------------------------------------------------------------------
+
+def test_decisions_are_recorded_checked_and_read_by_analyze(tmp_path):
+    from tamper import rewrite
+
+    from agentcomm.record.analyze import analyze
+
+    path = record(tmp_path / "r.mcap", "nav", "full", C(loss=0.3), episodes=2)
+    rec = Recording.load(path)
+    ep = rec.episodes[0]
+    agents = [x for x in ep.decisions if x["role"] == "agent"]
+    coord = [x for x in ep.decisions if x["role"] == "coordinator"]
+    assert len(agents) == 4 * 50 and len(coord) == 50
+    # the coordinator's directive to each agent is the agent's current goal
+    for x, row in zip(coord, ep.truth, strict=True):
+        if x["step"] == 0:
+            assert [d["cell"] for d in x["directives"]] == [g[0] for g in row["goals"]]
+    # a move follows the directive when there is one: 4 = stay only on the directive's cell
+    assert {x["move"] for x in agents} <= {0, 1, 2, 3, 4}
+    base = analyze(rec, check=False)
+    assert base.recorded_decisions == 2
+
+    def forge(topic, o):  # agent 0 of episode 0 never decoded a directive
+        if topic == S.TOPIC_DECISIONS and o["episode"] == 0 and o["node"] == 0:
+            o["directive"] = -1
+        return o
+    bad = tmp_path / "bad.mcap"
+    assert rewrite(path, bad, forge) > 20  # the steps it had one
+    res = CliRunner().invoke(app, ["replay", str(bad), "--json"])
+    assert res.exit_code == 1
+    assert "/agentcomm/decisions (step" in json.loads(res.stdout)["first_difference"]
+    forged = analyze(Recording.load(bad), check=False)
+    span = [(t.first_step, t.last_step) for t in forged.tags
+            if t.episode == 0 and t.agent == 0 and t.kind == "waypoint_loss"]
+    before = [(t.first_step, t.last_step) for t in base.tags
+              if t.episode == 0 and t.agent == 0 and t.kind == "waypoint_loss"]
+    assert span != before and any(b - a >= 20 for a, b in span)  # read from the record
