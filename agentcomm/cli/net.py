@@ -128,7 +128,7 @@ def up(
     record_topics: rec.RecordTopics = None, record_exclude: rec.RecordExclude = None,
     compression: rec.Compression = "zstd", chunk_size: rec.ChunkSize = None,
     split_size: rec.SplitSize = None, split_duration: rec.SplitDuration = None,
-    force: rec.Force = False,
+    force: rec.Force = False, live: rec.Live = False, live_port: rec.LivePort = 8765,
     debug: opt.Debug = False,
     run_key: RunKey = None, insecure: Insecure = False,
 ) -> None:
@@ -184,11 +184,17 @@ def up(
         warn_insecure(f"run {run}")
     # --- recording (issue 12) ---
     record_opts = rec.record_options(record_topics, record_exclude, compression, chunk_size,
-                                     split_size, split_duration, force)
+                                     split_size, split_duration, force, live, live_port)
+    if live and (record is None or "proxy" not in wanted):
+        fail("--live serves what the proxy records: drop --no-record, and start the proxy "
+             "here (--roles ...,proxy)")
     if record is not None and "proxy" in wanted:
         rec.refuse_overwrite(record, record_opts)
         if not as_json:
             err.print(f"recording {record} (open it in Foxglove; docs/foxglove.md)")
+            if live:
+                err.print(f"live view on ws://localhost:{live_port} (Foxglove: Open "
+                          "connection)")
     # ---
     opts = UpOptions(settings=settings, run=run, roles=wanted,
                      listen=tuple(listen or ()), connect=tuple(connect or ()),
@@ -377,14 +383,16 @@ def proxy(
     record_topics: rec.RecordTopics = None, record_exclude: rec.RecordExclude = None,
     compression: rec.Compression = "zstd", chunk_size: rec.ChunkSize = None,
     split_size: rec.SplitSize = None, split_duration: rec.SplitDuration = None,
-    force: rec.Force = False,
+    force: rec.Force = False, live: rec.Live = False, live_port: rec.LivePort = 8765,
 ) -> None:
     """The channel proxy role: impairs every copy on the wire (and records)."""
     _zenoh_config(zenoh_config)
     from agentcomm.protocol.hooks import load_observer
     from agentcomm.roles import proxy as proxy_mod
     record_opts = rec.record_options(record_topics, record_exclude, compression, chunk_size,
-                                     split_size, split_duration, force)
+                                     split_size, split_duration, force, live, live_port)
+    if live and record is None:
+        fail("--live serves what the proxy records: give --record PATH too")
     try:
         settings = channel.settings()
         if record is not None:

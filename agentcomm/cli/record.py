@@ -39,16 +39,30 @@ SplitDuration = Annotated[float | None, typer.Option(
     "--split-duration", help="start a new file NAME.NNNN.mcap every SECONDS of recording")]
 Force = Annotated[bool, typer.Option(
     "--force", help="overwrite an existing recording at the --record path")]
+Live = Annotated[bool, typer.Option(
+    "--live", help="also serve the recording live over Foxglove's WebSocket protocol "
+                   "(ws://localhost:8765; needs pip install -e '.[live]'); docs/foxglove.md")]
+LivePort = Annotated[int, typer.Option(
+    "--live-port", help="--live: the WebSocket port (0: any free one)")]
 
 
 def record_options(topics, exclude, compression, chunk_size, split_size, split_duration,
-                   force):
+                   force, live=False, live_port=8765):
     """RecordOptions from the flags, or a one-line error naming the fix (exit 2)."""
     from agentcomm.record.options import RecordOptionError, options
 
+    if live_port != 8765 and not live:
+        fail("--live-port applies to --live; add --live")
+    live = live_port if live else None
+    if live is not None:
+        from agentcomm.record.live import LiveError, check_available
+        try:
+            check_available()
+        except LiveError as exc:
+            fail(str(exc))
     try:
         return options(topics, exclude, compression, chunk_size, split_size, split_duration,
-                       force)
+                       force, live)
     except RecordOptionError as exc:
         fail(str(exc))
 

@@ -19,8 +19,16 @@ def make_proxy_observer(run: str, path: str | Path | None = None,
     """The factory ``agentcomm proxy --record PATH`` loads (agentcomm/protocol/hooks.py): a Recorder
     writing ``path`` (default ``runs/<run>.mcap``), stamped with wall-clock time."""
     target = Path(path) if path else default_path(run)
+    live = None
+    if options is not None and options.live is not None:
+        from agentcomm.record.live import LiveError, LiveServer
+        try:
+            live = LiveServer(options.live)
+        except LiveError as exc:
+            raise ValueError(str(exc)) from None
     try:
-        return Recorder(target, run={"run": run, "mode": "networked", **meta}, options=options)
+        return Recorder(target, run={"run": run, "mode": "networked", **meta}, options=options,
+                        live=live)
     except FileExistsError as exc:
         raise ValueError(str(exc)) from None
     except OSError as exc:  # the proxy reports ValueErrors as clean errors

@@ -48,6 +48,7 @@ class RecordOptions:
     split_size: int | None = None   # bytes per file, then a new part
     split_duration: float | None = None  # seconds of log time per file
     force: bool = False              # overwrite an existing recording
+    live: int | None = None          # also serve every message live on this WebSocket port
 
     def __post_init__(self) -> None:
         if self.compression not in COMPRESSIONS:
@@ -62,6 +63,9 @@ class RecordOptions:
         if self.split_duration is not None and not self.split_duration > 0:
             raise RecordOptionError(f"--split-duration {self.split_duration} must be a "
                                     "positive number of seconds")
+        if self.live is not None and not 0 <= self.live < 65536:
+            raise RecordOptionError(f"--live {self.live}: a TCP port is 0 to 65535 "
+                                    "(default 8765)")
         for p in (*self.topics, *self.exclude):
             if not p.startswith("/"):
                 raise RecordOptionError(f"topic pattern {p!r} must start with '/', e.g. "
@@ -93,6 +97,8 @@ class RecordOptions:
             out += ["--split-duration", str(self.split_duration)]
         if self.force:
             out.append("--force")
+        if self.live is not None:
+            out += ["--live", "--live-port", str(self.live)]
         return out
 
 
@@ -104,13 +110,13 @@ def _match(topic: str, pattern: str) -> bool:
 def options(topics: list[str] | None = None, exclude: list[str] | None = None,
             compression: str = "zstd", chunk_size: str | None = None,
             split_size: str | None = None, split_duration: float | None = None,
-            force: bool = False) -> RecordOptions:
+            force: bool = False, live: int | None = None) -> RecordOptions:
     """RecordOptions from command-line values (sizes as text with units)."""
     return RecordOptions(
         topics=tuple(topics or ()), exclude=tuple(exclude or ()), compression=compression,
         chunk_size=parse_size(chunk_size, "--chunk-size") if chunk_size else 1 << 20,
         split_size=parse_size(split_size, "--split-size") if split_size else None,
-        split_duration=split_duration, force=force)
+        split_duration=split_duration, force=force, live=live)
 
 
 # --- split files --------------------------------------------------------------------------------

@@ -275,8 +275,12 @@ class Recorder:
                  chunk_size: int = CHUNK_SIZE, flush_interval: float = FLUSH_INTERVAL,
                  clock: Callable[[int, int], int] | None = None, raw: bool = True,
                  scene: bool = True, decisions: bool = True,
-                 options: RecordOptions | None = None) -> None:
+                 options: RecordOptions | None = None, live: Any = None) -> None:
         self.path = Path(path)
+        #: A live view (agentcomm.record.live.LiveServer) that gets every message written.
+        self._live = live
+        self._topic_of: dict[int, str] = {}
+        self._schema_of: dict[str, tuple[str, bytes]] = {}
         self.decisions = decisions
         self.options = opts = options or RecordOptions(chunk_size=chunk_size, force=True)
         if not opts.force:
@@ -326,6 +330,7 @@ class Recorder:
         self._wire_keys: dict[str, int] = {}
         self._wire_schema: int | None = None
         self._seq: dict[int, int] = {}
+        self._topic_of = {}
         self._part_start: int | None = None
         self._puts = 0
         w.start(profile=S.PROFILE, library=f"agentcomm {package_versions().get('agentcomm', '')}")
@@ -336,6 +341,8 @@ class Recorder:
             sid = w.register_schema(name=name, encoding="jsonschema", data=S.schema_bytes(schema))
             self._channels[topic] = w.register_channel(topic=topic, message_encoding="json",
                                                        schema_id=sid)
+            self._topic_of[self._channels[topic]] = topic
+            self._schema_of[topic] = (name, S.schema_bytes(schema))
         meta = dict(self._run_meta)
         if opts.split:
             meta["part"] = len(self.paths) - 1
@@ -377,6 +384,8 @@ class Recorder:
             self._seq[channel_id] = self._fast.add(channel_id, log_time, [data],
                                                    self._seq.get(channel_id, 0))
             self.messages += 1
+            if self._live is not None:
+                self._to_live(channel_id, log_time, [data])
             self._dirty = True
             if time.monotonic() - self._last_flush >= self._interval:
                 self._flush_locked()
@@ -391,9 +400,21 @@ class Recorder:
             self._seq[channel_id] = self._fast.add(channel_id, log_time, datas,
                                                    self._seq.get(channel_id, 0))
             self.messages += len(datas)
+            if self._live is not None:
+                self._to_live(channel_id, log_time, datas)
             self._dirty = True
             if time.monotonic() - self._last_flush >= self._interval:
                 self._flush_locked()
+
+    def _to_live(self, channel_id: int, log_time: int, datas: list[bytes]) -> None:
+        topic = self._topic_of.get(channel_id)
+        if topic is None:
+            return
+        try:
+            self._live.publish(topic, self._schema_of.get(topic), log_time, datas)
+        except Exception as exc:  # noqa: BLE001 - the live view never stops the recording
+            log.warning("live view: %s; it stops, the recording goes on", exc)
+            self._live = None
 
     def _current_id(self, channel_id: Any) -> int:
         """Channel ids are per file: writes name their channel by topic (a str) when
@@ -670,6 +691,8 @@ class Recorder:
         cid = self._wire_channels[topic] = self._writer.register_channel(
             topic=topic, message_encoding="json", schema_id=self._wire_schema,
             metadata={"key": self._wire_key_of.get(topic, "")})
+        self._topic_of[cid] = topic
+        self._schema_of[topic] = (S.WIRE_SCHEMA[0], S.schema_bytes(S.WIRE_SCHEMA[1]))
         return cid
 
     def _run_summary(self, start: dict[str, Any]) -> None:
@@ -698,6 +721,8 @@ class Recorder:
                     "channels": "[" + ",".join(sorted(sm.get("channels", ()))) + "]"})
             self._writer.finish()
             self._file.close()
+        if self._live is not None:
+            self._live.close()
         self._stop.set()
         if self._timer is not threading.current_thread():
             self._timer.join(timeout=2)
