@@ -88,7 +88,11 @@ def _task(start: dict[str, Any]) -> Task:
 
 def build_groups(rec: Recording, method: str | None = None,
                  params: dict[str, Any] | None = None,
-                 episodes: set[int] | None = None) -> tuple[list[Group], dict[int, str]]:
+                 episodes: set[int] | None = None, *,
+                 seeded: bool = False) -> tuple[list[Group], dict[int, str]]:
+    """Episodes grouped by (task, method).  ``seeded``: the caller re-runs lockstep episodes
+    from their seeds (agentcomm.record.verify), which reproduces every channel model, so only
+    realtime episodes with models the log cannot drive are skipped."""
     groups: dict[str, Group] = {}
     skipped: dict[int, str] = {}
     for eid, ep in rec.episodes.items():
@@ -121,6 +125,8 @@ def build_groups(rec: Recording, method: str | None = None,
             g = groups[key] = Group(task, meth, rec_name, [], [], [], pol)
         ch = ChannelSettings.from_dict(st["channel"])
         unsupported = _not_replayable(ch)
+        if seeded and st.get("clock", "lockstep") != "realtime":
+            unsupported = ""
         if unsupported:
             # The log's decisions replace loss and delay only; these models decide more
             # (queueing, second instances, flipped bits, changes), so a replay would differ.

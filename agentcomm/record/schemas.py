@@ -163,7 +163,19 @@ def _channel_props() -> dict[str, Any]:
 
     # burst and budget may be null ("off"): Foxglove's parser has no null type, and a null
     # value of a number field reads as empty, which is what it means.
-    return {f.name: _py_type(f.type) for f in fields(ChannelSettings)}
+    out = {}
+    for f in fields(ChannelSettings):
+        text = f.type if isinstance(f.type, str) else str(f.type)
+        if "ScheduleChange" in text:
+            # Each change's values are (setting, value) pairs: arrays of mixed arrays, which
+            # Foxglove's schema reader cannot declare; start and end are described.
+            out[f.name] = arr(obj({"start": _INT, "end": _INT}), "schedule: the changes "
+                              "(values: [setting, value] pairs)")
+        elif text.startswith("tuple["):
+            out[f.name] = arr(_py_type(text[len("tuple["):]), f"{f.name} (null: off)")
+        else:
+            out[f.name] = _py_type(text)
+    return out
 
 
 def _task_props() -> dict[str, Any]:

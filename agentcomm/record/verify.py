@@ -173,7 +173,7 @@ def _strip(rows: list[dict]) -> list[dict]:
 
 
 def verify(rec: Recording, episodes: set[int] | None = None) -> Verification:
-    groups, skipped = build_groups(rec, None, None, episodes)
+    groups, skipped = build_groups(rec, None, None, episodes, seeded=True)
     checks: list[EpisodeCheck] = []
     with tempfile.TemporaryDirectory(prefix="agentcomm-replay-") as tmp:
         for gi, g in enumerate(groups):

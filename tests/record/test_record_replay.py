@@ -291,3 +291,22 @@ def test_decisions_are_recorded_checked_and_read_by_analyze(tmp_path):
     before = [(t.first_step, t.last_step) for t in base.tags
               if t.episode == 0 and t.agent == 0 and t.kind == "waypoint_loss"]
     assert span != before and any(b - a >= 20 for a, b in span)  # read from the record
+
+
+@pytest.mark.parametrize("channel", [
+    C(loss=0.3, duplicate=0.2, reorder=0.1, jitter_ms=30.0),
+    C(ber=1e-4, rate_bps=200_000.0, queue_bytes=4000),
+    C(gemodel=(0.1, 0.3, 0.9, 0.02)),
+])
+def test_replay_checks_runs_of_every_channel_model(tmp_path, channel):
+    """The seeded re-run reproduces models the log's decisions alone could not drive
+    (queues, duplicates, bit errors): every record is compared."""
+    from foxglove_check import check_file
+
+    path = record(tmp_path / "r.mcap", "nav", "full", channel, episodes=2)
+    res = CliRunner().invoke(app, ["replay", str(path), "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert all(e["match"] for e in doc["episodes"]) and len(doc["episodes"]) == 2
+    assert all(e["compared"]["tx"] == 200 for e in doc["episodes"])
+    check_file(path)  # the channel settings still decode in Foxglove
