@@ -239,6 +239,7 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
          "n_steps": _INT, "copies": _INT, "dim": _d(_INT, "elements per message"),
          "clock": _d(_STR, "lockstep or realtime"), "step_ms": _NUM,
          "truth": _d(_BOOL, "the environment publishes its ground truth"),
+         "policy": _d(_STR, "the agents' policy: scripted, or the --policy given"),
          "links": arr(obj({"sender": _INT, "receiver": _INT,
                            "message": _d(_INT, "index of the message the link carries")}),
                       "the task's links")},

@@ -194,7 +194,8 @@ def _seeded(rec: Recording, g, ids: list[int], scratch: Path) -> list[EpisodeChe
     seeds = [g.seeds[i] for i in idx]
     with Recorder(scratch, run={"mode": "replay"}, raw=False, scene=False,
                   decisions=any(rec.episodes[e].decisions for e in ids)) as obs:
-        result = run_episodes(g.task, g.method, settings, seeds, observer=obs, episodes=ids)
+        result = run_episodes(g.task, g.method, settings, seeds, observer=obs, episodes=ids,
+                              policy=g.policy)
     again = Recording.load(scratch)
     out = []
     for j, e in enumerate(ids):
@@ -230,7 +231,7 @@ def _traced(rec: Recording, g, ids: list[int]) -> list[EpisodeCheck]:
 
     idx = [g.episodes.index(e) for e in ids]
     sub = Group(g.task, g.method, g.recorded_method, ids, [g.seeds[i] for i in idx],
-                [g.settings[i] for i in idx])
+                [g.settings[i] for i in idx], policy=g.policy)
     res = run_group(sub, rec)
     out = []
     for j, e in enumerate(ids):

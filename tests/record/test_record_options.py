@@ -138,8 +138,8 @@ def test_split_files_read_as_one_recording(tmp_path, how):
 @pytest.mark.net
 def test_up_passes_the_options_to_the_proxy_and_reports_the_files(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "agentcomm.cli", "up", "--task", "nav", "--episodes", "2",
-         "--loss", "0.4", "--record", "runs/x.mcap", "--split-size", "100k",
+        [sys.executable, "-m", "agentcomm.cli", "up", "--task", "nav", "--method", "full",
+         "--episodes", "2", "--loss", "0.4", "--record", "runs/x.mcap", "--split-size", "100k",
          "--record-exclude", "/agentcomm/scene", "--compression", "lz4", "--json"],
         capture_output=True, text=True, timeout=180, cwd=tmp_path,
         env={**os.environ, "COLUMNS": "200"})
@@ -157,7 +157,8 @@ def test_up_passes_the_options_to_the_proxy_and_reports_the_files(tmp_path):
     assert res.exit_code == 0, res.output
     # without --json: the path is printed before the run and the files after it
     proc = subprocess.run(
-        [sys.executable, "-m", "agentcomm.cli", "up", "--task", "nav", "--episodes", "1"],
+        [sys.executable, "-m", "agentcomm.cli", "up", "--task", "nav", "--method", "full",
+         "--episodes", "1"],
         capture_output=True, text=True, timeout=180, cwd=tmp_path,
         env={**os.environ, "COLUMNS": "200"})
     assert proc.returncode == 0, proc.stderr[-2000:]
