@@ -21,17 +21,85 @@ from agentcomm.record import schemas as S
 from agentcomm.record.reader import Recording, RecordingError, ScanStatus, messages
 
 File = Annotated[Path, typer.Argument(help="an agentcomm .mcap recording", show_default=False)]
+
+# --- recording options (the flags of `up` and `proxy`; agentcomm.record.options) ----------------
+RecordTopics = Annotated[list[str] | None, typer.Option(
+    "--record-topics", help="record only topics matching this glob (repeatable), e.g. "
+                            "'/agentcomm/channel/*'; default every topic")]
+RecordExclude = Annotated[list[str] | None, typer.Option(
+    "--record-exclude", help="leave out topics matching this glob (repeatable), e.g. "
+                             "/agentcomm/scene or '/agentcomm/wire/*'")]
+Compression = Annotated[str, typer.Option(
+    "--compression", help="chunk compression: zstd | lz4 | none")]
+ChunkSize = Annotated[str | None, typer.Option(
+    "--chunk-size", help="chunk size before compression, e.g. 4MiB (default 1MiB)")]
+SplitSize = Annotated[str | None, typer.Option(
+    "--split-size", help="start a new file NAME.NNNN.mcap past this size, e.g. 100MiB")]
+SplitDuration = Annotated[float | None, typer.Option(
+    "--split-duration", help="start a new file NAME.NNNN.mcap every SECONDS of recording")]
+Force = Annotated[bool, typer.Option(
+    "--force", help="overwrite an existing recording at the --record path")]
+Live = Annotated[bool, typer.Option(
+    "--live", help="also serve the recording live over Foxglove's WebSocket protocol "
+                   "(ws://localhost:8765; needs pip install -e '.[live]'); docs/foxglove.md")]
+LivePort = Annotated[int, typer.Option(
+    "--live-port", help="--live: the WebSocket port (0: any free one)")]
+
+
+def record_options(topics, exclude, compression, chunk_size, split_size, split_duration,
+                   force, live=False, live_port=8765):
+    """RecordOptions from the flags, or a one-line error naming the fix (exit 2)."""
+    from agentcomm.record.options import RecordOptionError, options
+
+    if live_port != 8765 and not live:
+        fail("--live-port applies to --live; add --live")
+    live = live_port if live else None
+    if live is not None:
+        from agentcomm.record.live import LiveError, check_available
+        try:
+            check_available()
+        except LiveError as exc:
+            fail(str(exc))
+    try:
+        return options(topics, exclude, compression, chunk_size, split_size, split_duration,
+                       force, live)
+    except RecordOptionError as exc:
+        fail(str(exc))
+
+
+def recording_doc(path: str | None) -> dict[str, Any] | None:
+    """Where a run was recorded, for `up --json` (every file of a split set)."""
+    from agentcomm.record.options import parts_of
+
+    if path is None:
+        return None
+    files = [str(p) for p in parts_of(Path(path)) if p.exists()]
+    return {"path": path, "files": files,
+            "files_text": path if files == [path] else (
+                f"{path} as {len(files)} files, {Path(files[0]).name} to {Path(files[-1]).name}"
+                if files else f"{path} (no file written)")}
+
+
+def refuse_overwrite(path: str | None, opts) -> None:
+    """Exit 2 if recording to ``path`` would overwrite a file and --force was not given."""
+    from agentcomm.record.options import existing
+
+    if path is None or opts.force:
+        return
+    taken = existing(Path(path))
+    if taken:
+        fail(f"{taken[0]} exists: give --force to overwrite it, or another --record PATH")
 Json = Annotated[bool, typer.Option("--json", help="print one JSON document on stdout, only")]
 
 
 def _warn_unfinished(path: Path, status: ScanStatus) -> None:
-    if status.finished:
+    if status.stopped is None:
         return
+    what = ("unfinished" if not status.lost and not status.integrity.footer else "damaged")
     err.print("[bold yellow]warning:[/] " + escape(
-        f"{path} is unfinished: it has no footer (the recorder was killed or is still "
-        f"writing). Read {status.chunks} complete chunks, {status.messages} messages; stopped "
-        f"at: {status.stopped}. Run `agentcomm recover {path}` to rewrite it as a valid, "
-        "indexed file."))
+        f"{path} is {what}: {status.state}. Read {status.chunks} intact chunks, "
+        f"{status.messages} messages. Run `agentcomm recover {path}` to rewrite it as a "
+        "valid, indexed file."))
 
 
 def _load(path: Path, *, wire: bool = False, quiet: bool = False) -> Recording:
@@ -80,8 +148,8 @@ def info(path: File, as_json: Json = False) -> None:
     head.add_column(style="bold")
     head.add_column()
     head.add_row("File", f"{doc['file']} ({doc['size_bytes']:,} bytes)")
-    head.add_row("State", "finished (indexed)" if doc["finished"]
-                 else f"[yellow]UNFINISHED[/] ({doc['stopped']}) - run agentcomm recover")
+    head.add_row("State", escape(doc["state"]) if doc["stopped"] is None
+                 else f"[yellow]{escape(doc['state'])}[/] - run agentcomm recover")
     head.add_row("Recorded by", f"agentcomm {run.get('versions', {}).get('agentcomm', '?')}, "
                  f"{run.get('mode', '?')} run {run.get('run', '')}".rstrip())
     head.add_row("Duration", f"{doc['duration_s']:.3f} s"
@@ -351,6 +419,9 @@ def replay(
         except (ValueError, TypeError) as exc:
             fail(str(exc))
     rec = _load(path, quiet=as_json)
+    if method is None:
+        _check_all(path, rec, set(episode) if episode else None, as_json)
+        return
     try:
         result = do_replay(rec, method, params, episodes=set(episode) if episode else None)
     except (ReplayError, ValueError, TypeError) as exc:
@@ -406,6 +477,63 @@ def replay(
         raise typer.Exit(1)
 
 
+def _check_all(path: Path, rec: Recording, episodes: set[int] | None, as_json: bool) -> None:
+    """Default replay: every record of every episode compared (agentcomm.record.verify)."""
+    from agentcomm.record.replay import ReplayError
+    from agentcomm.record.verify import verify
+
+    try:
+        result = verify(rec, episodes)
+    except (ReplayError, ValueError, TypeError) as exc:
+        fail(str(exc))
+    for eid, why in result.skipped.items():
+        err.print(f"[yellow]skipped episode {eid}:[/] {escape(why)}")
+    if not result.checks:
+        fail("no episode could be replayed" + (f" (episodes {sorted(episodes)} not in the file)"
+                                                if episodes else ""))
+    unchecked = [c for c in result.checks if c.recorded_scores is None]
+    first = result.first()
+    if as_json:
+        doc = {"file": str(path), "method": None, "episodes": [
+            {"episode": c.episode, "seed": c.seed, "condition": c.condition,
+             "recorded_method": c.method, "method": c.method, "mode": c.mode,
+             "recorded": c.recorded_scores, "replayed": c.replayed_scores,
+             "compared": c.compared, "differences": len(c.differences),
+             "first_difference": c.first(),
+             "match": c.ok if c.recorded_scores is not None or c.differences else None}
+            for c in result.checks],
+            "mismatches": len(result.failed), "unchecked": len(unchecked),
+            "first_difference": first}
+        sys.stdout.write(json.dumps(doc) + "\n")
+    else:
+        t = Table(title=f"replay of {path.name}: every record compared")
+        for c in ("episode", "seed", "condition", "records compared", "recorded", "replayed",
+                  "match"):
+            t.add_column(c, justify="left" if c == "condition" else "right")
+        for c in result.checks:
+            r = (c.recorded_scores or {}).get("performance")
+            n = sum(c.compared.values())
+            mark = ("[green]yes[/]" if c.ok and c.recorded_scores is not None else
+                    "[red]NO[/]" if not c.ok else "[yellow]records yes, no result[/]")
+            t.add_row(str(c.episode), str(c.seed), c.condition,
+                      f"{n:,}" + ("" if c.mode == "seeded" else " (realtime: tx only)"),
+                      "" if r is None else f"{r:.1f}",
+                      f"{c.replayed_scores.get('performance', float('nan')):.1f}", mark)
+        out.print(t)
+        total = sum(sum(c.compared.values()) for c in result.checks)
+        err.print(f"{len(result.checks)} episodes replayed, {total:,} records compared "
+                  "(copy decisions, deliveries, stale repeats, corruption, truth, decisions) "
+                  "and their scores")
+    if unchecked:
+        err.print(f"[yellow]warning:[/] {len(unchecked)} episodes have no recorded result, so "
+                  "their scores could not be checked")
+    if first is not None:
+        err.print(f"[bold red]{len(result.failed)} episodes differ from the recording[/]: "
+                  + ", ".join(str(c.episode) for c in result.failed))
+        err.print("[bold red]first record that disagrees:[/] " + escape(first))
+        raise typer.Exit(1)
+
+
 def _play(path: Path, rate: float, loop: bool, start_offset: float, run: str | None,
           connect: list[str] | None, listen: list[str] | None) -> None:
     from agentcomm.record.play import PlayError, play
@@ -434,13 +562,24 @@ def analyze(
     no_tags_file: Annotated[bool, typer.Option(
         "--no-tags-file", help="do not write the tags file")] = False,
     show: Annotated[bool, typer.Option("--list", help="also list every tag")] = False,
+    plot: Annotated[bool, typer.Option(
+        "--plot", help="write a timeline PNG per episode (links, progress, tags) and its scene")
+    ] = False,
+    plot_dir: Annotated[Path | None, typer.Option(
+        "--plot-dir", help="where --plot writes (default FILE.plots/)")] = None,
+    plot_episode: Annotated[list[int] | None, typer.Option(
+        "--plot-episode", help="--plot only this episode (repeatable)")] = None,
     as_json: Json = False,
 ) -> None:
     """Tag failure modes (waypoint loss, stale chase, ...) and count them per condition.
 
     Each tag: episode, agent, first and last step, kind, evidence (docs/recording.md). The
-    tags are written to FILE.tags.mcap as foxglove.Event messages (and with --json).
+    tags are written to FILE.tags.mcap as foxglove.Event and foxglove.Log messages (and with
+    --json). --plot draws each episode's timeline: one row per link (delivered, late, dropped,
+    stale, ...), per-agent progress, the tags as spans.
     """
+    if (plot_dir or plot_episode) and not plot:
+        fail("--plot-dir and --plot-episode apply to --plot; add --plot")
     from agentcomm.record.analyze import analyze as do_analyze
     from agentcomm.record.analyze import tags_path, write_tags
     from agentcomm.record.replay import ReplayError
@@ -458,7 +597,11 @@ def analyze(
         fail(str(exc))
     for eid, why in result.skipped.items():
         err.print(f"[yellow]skipped episode {eid}:[/] {why}")
-    if result.truth_mismatches:
+    if result.disagreement:
+        err.print("[bold yellow]warning:[/] the recording disagrees with a replay of its "
+                  "episodes (edited or damaged?): " + escape(result.disagreement)
+                  + "; the tags describe the replay, check with `agentcomm replay`")
+    elif result.truth_mismatches:
         err.print("[bold yellow]warning:[/] recorded ground truth differs from the replay at "
                   + ", ".join(result.truth_mismatches[:5])
                   + ": the tags describe the replay, check with `agentcomm replay`")
@@ -468,8 +611,23 @@ def analyze(
             written = write_tags(rec, result, target)
         except OSError as exc:  # the tags are still printed below
             write_problem = f"could not write the tags file {target}: {exc}"
+    plots: list[Path] = []
+    if plot:
+        from agentcomm.record.timeline import plot_all
+        from agentcomm.record.timeline import plot_dir as default_plot_dir
+
+        pdir = plot_dir or default_plot_dir(path)
+        wanted = set(plot_episode) if plot_episode else None
+        if wanted and not wanted & set(rec.episodes):
+            fail(f"--plot-episode {sorted(wanted)}: no such episode; the file has "
+                 f"{min(rec.episodes)} to {max(rec.episodes)}")
+        try:
+            plots = plot_all(rec, result.tags, pdir, wanted)
+        except OSError as exc:
+            fail(f"cannot write plots to {pdir}: {exc}")
     if as_json:
         doc = {"file": str(path), "tags_file": str(written) if written else None,
+               "plots": [str(p) for p in plots],
                "tags": [t.as_dict() for t in result.tags],
                "frequencies": [{**f.__dict__, "fraction": f.fraction}
                                for f in result.frequencies]}
@@ -499,7 +657,11 @@ def analyze(
                                 for k, v in g.evidence.items()))
         out.print(t)
     if written:
-        err.print(f"wrote {written} ({len(result.tags)} tags as foxglove.Event)")
+        err.print(f"wrote {written} ({len(result.tags)} tags as foxglove.Event and "
+                  "foxglove.Log)")
+    if plots:
+        err.print(f"wrote {len(plots)} plots to {plots[0].parent}/ (a timeline and a scene "
+                  "per episode)")
     if write_problem:
         fail(f"{write_problem}; the results are printed above", 1)
 
@@ -538,16 +700,22 @@ def recover(
     st = res.status
     doc = {"file": str(path), "output": str(res.output), "was_finished": st.finished,
            "chunks": st.chunks, "messages": res.messages, "metadata": res.metadata,
-           "stopped": st.stopped, "input_bytes": st.size,
+           "stopped": st.stopped, "state": st.state, "input_bytes": st.size,
+           "lost": [[x.start, x.end, x.why] for x in st.lost], "orphans": res.orphans,
            "output_bytes": res.output.stat().st_size}
     if as_json:
         sys.stdout.write(json.dumps(doc) + "\n")
         return
-    if st.finished:
-        err.print(f"{path} was already finished; rewrote it anyway")
+    if st.stopped is None:
+        err.print(f"{path} was already finished and intact; rewrote it anyway")
     else:
-        err.print(f"{path}: unfinished ({st.stopped})")
-    err.print(f"recovered {st.chunks} complete chunks, {res.messages:,} messages, "
+        err.print(escape(f"{path}: {st.state}"))
+    for x in st.lost:
+        err.print(escape(f"lost {x}"))
+    if res.orphans:
+        err.print(f"[yellow]warning:[/] {res.orphans:,} messages of channels defined in a lost "
+                  "range could not be kept")
+    err.print(f"recovered {st.chunks} intact chunks, {res.messages:,} messages, "
               f"{res.metadata} metadata records -> {res.output} "
               f"({doc['output_bytes']:,} bytes)")
     if not res.messages:

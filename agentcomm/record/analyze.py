@@ -21,8 +21,10 @@ from mcap.writer import CompressionType, Writer
 
 from agentcomm import failures
 from agentcomm.record import schemas as S
+from agentcomm.record.foxglove import LOG, WARNING
 from agentcomm.record.reader import Recording
 from agentcomm.record.replay import replay
+from agentcomm.record.verify import verify
 
 
 @dataclass
@@ -62,6 +64,10 @@ class Analysis:
     frequencies: list[Frequency]
     truth_mismatches: list[str] = field(default_factory=list)
     skipped: dict[int, str] = field(default_factory=dict)
+    #: The first record the recording and a seeded replay disagree on (None: they agree).
+    disagreement: str | None = None
+    #: Episodes whose recorded decisions (/agentcomm/decisions) were used.
+    recorded_decisions: int = 0
 
 
 def _check_truth(rec: Recording, group, trace) -> list[str]:
@@ -85,14 +91,38 @@ def _check_truth(rec: Recording, group, trace) -> list[str]:
     return bad
 
 
-def analyze(rec: Recording, thresholds: failures.Thresholds | None = None) -> Analysis:
+def _use_recorded_decisions(rec: Recording, group, trace) -> int:
+    """Where the recording has each agent's decoded directive, the tags use it instead of
+    the replay's (what happened, not what would happen again); returns episodes used."""
+    if "directive" not in trace:
+        return 0
+    n = 0
+    d = trace["directive"]
+    for i, eid in enumerate(group.episodes):
+        rows = [x for x in rec.episodes[eid].decisions if x.get("role") == "agent"
+                and "directive" in x]
+        if not rows:
+            continue
+        for x in rows:
+            if 0 <= x["step"] < d.shape[1] and 0 <= x["node"] < d.shape[2]:
+                d[i, x["step"], x["node"]] = x["directive"]
+        n += 1
+    return n
+
+
+def analyze(rec: Recording, thresholds: failures.Thresholds | None = None, *,
+            check: bool = True) -> Analysis:
+    """Tags of every episode; ``check`` also compares every record with a replay (the tags
+    describe the replay, so a recording that disagrees gets a warning)."""
     rp = replay(rec, trace=True)
+    used = 0
     tags: list[Tag] = []
     freq: list[Frequency] = []
     truth_bad: list[str] = []
     for g in rp.groups:
         task = g.task
         trace = g.result.trace
+        used += _use_recorded_decisions(rec, g, trace)
         truth_bad += _check_truth(rec, g, trace)
         raw = failures.tag_batch(trace, task.name, thresholds=thresholds,
                                  grid_size=getattr(task, "g", 20),
@@ -112,7 +142,8 @@ def analyze(rec: Recording, thresholds: failures.Thresholds | None = None) -> An
                 freq.append(Frequency(task.name, g.method.name, c, kind, len(eps), len(mine),
                                       len({t.episode for t in mine})))
     tags.sort(key=lambda t: (t.episode, t.agent, t.first_step, t.kind))
-    return Analysis(tags, freq, truth_bad, rp.skipped)
+    disagreement = verify(rec).first() if check else None
+    return Analysis(tags, freq, truth_bad, rp.skipped, disagreement, used)
 
 
 def tags_path(path: str | Path) -> Path:
@@ -126,7 +157,8 @@ def _stamp(ns: int) -> dict[str, int]:
 
 
 def write_tags(rec: Recording, analysis: Analysis, out: str | Path) -> Path:
-    """The tags as foxglove.Event messages on /agentcomm/tags, timed by the recorded steps."""
+    """The tags as foxglove.Event messages on /agentcomm/tags and foxglove.Log messages on
+    /agentcomm/log (Foxglove's log panel), each at the recorded time of its first step."""
     out = Path(out)
     with open(out, "wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD)
@@ -134,6 +166,9 @@ def write_tags(rec: Recording, analysis: Analysis, out: str | Path) -> Path:
         name, schema = S.FOXGLOVE_EVENT
         sid = w.register_schema(name, "jsonschema", S.schema_bytes(schema))
         cid = w.register_channel(S.TOPIC_TAGS, "json", sid)
+        lname, lschema = LOG
+        log_cid = w.register_channel(S.TOPIC_LOG, "json", w.register_schema(
+            lname, "jsonschema", S.schema_bytes(lschema)))
         w.add_metadata("agentcomm.analyze", {"source": str(rec.path),
                                              "tags": str(len(analysis.tags))})
         for seq, t in enumerate(analysis.tags):
@@ -144,8 +179,16 @@ def write_tags(rec: Recording, analysis: Analysis, out: str | Path) -> Path:
                     "first_step": t.first_step, "last_step": t.last_step, "task": t.task,
                     "method": t.method, "condition": t.condition,
                     "evidence": json.dumps(t.evidence, sort_keys=True)}
-            body = {"start_time": _stamp(t0), "end_time": _stamp(t1),
+            body = {"timestamp": _stamp(t0), "duration": _stamp(max(t1 - t0, 0)),
                     "metadata": [{"key": k, "value": str(v)} for k, v in meta.items()]}
             w.add_message(cid, t0, json.dumps(body).encode(), t0, seq)
+            who = "team" if t.agent < 0 else f"agent {t.agent}"
+            evidence = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
+                                 for k, v in t.evidence.items())
+            line = {"timestamp": _stamp(t0), "level": WARNING, "name": f"episode {t.episode}",
+                    "message": f"{t.kind}: {who}, steps {t.first_step}-{t.last_step}"
+                               + (f" ({evidence})" if evidence else ""),
+                    "file": t.kind, "line": t.first_step}
+            w.add_message(log_cid, t0, json.dumps(line).encode(), t0, seq)
         w.finish()
     return out

@@ -9,18 +9,17 @@ whether the file was finished (has its footer) and why reading stopped.
 from __future__ import annotations
 
 import json
-import struct
-import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mcap.exceptions import EndOfFile, McapError
-from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.records import Channel, Message, Metadata, Schema
 
 from agentcomm.record import schemas as S
+from agentcomm.record.options import parts_of
+from agentcomm.record.twin import legacy_truth, raw_bytes
+from agentcomm.record.walk import Integrity, Lost, walk
 
 _MAGIC = b"\x89MCAP0\r\n"
 
@@ -37,8 +36,24 @@ class ScanStatus:
     data_complete: bool = False  # the data section ended normally (DataEnd seen)
     chunks: int = 0
     messages: int = 0
-    stopped: str | None = None  # why reading stopped before the footer (None: finished)
+    stopped: str | None = None  # what is wrong with the file (None: finished and intact)
     size: int = 0
+    lost: list[Lost] = field(default_factory=list)  # byte ranges that could not be read
+    integrity: Integrity = field(default_factory=Integrity)
+
+    #: A split recording: (file name, what its walk found) per part.
+    parts: list[tuple[str, Integrity]] = field(default_factory=list)
+
+    @property
+    def state(self) -> str:
+        if len(self.parts) <= 1:
+            return self.integrity.state()
+        bad = [f"{name}: {integ.state()}" for name, integ in self.parts if not integ.intact]
+        if bad:
+            return "; ".join(bad)
+        crcs = sum(integ.chunk_crcs for _, integ in self.parts)
+        return (f"finished (a set of {len(self.parts)} files, each indexed; {crcs} chunk CRCs "
+                "verified)")
 
 
 @dataclass(frozen=True)
@@ -52,9 +67,20 @@ class Msg:
     def json(self) -> Any:
         return json.loads(self.data)
 
+    @property
+    def is_wire(self) -> bool:
+        return self.topic.startswith(S.WIRE_PREFIX)
+
+    @property
+    def raw(self) -> bytes:
+        """The exact wire bytes of a wire message (either recording format)."""
+        return raw_bytes(self.encoding, self.data)
+
 
 def check_file(path: str | Path) -> Path:
     p = Path(path)
+    if not p.exists() and parts_of(p) != [p]:
+        return check_file(parts_of(p)[0]) and p  # a split recording, named by its set
     if not p.exists():
         raise RecordingError(f"{p}: no such file (record one with `agentcomm up ... --record {p}`)")
     if p.is_dir():
@@ -70,47 +96,37 @@ def scan(path: str | Path, status: ScanStatus | None = None
          ) -> Iterator[Schema | Channel | Message | Metadata]:
     """Every schema, channel, message and metadata record of the file, in file order.
 
-    Stops quietly at the first incomplete or corrupt record; ``status`` (if given) is filled in.
+    Reads past damage: a chunk that fails its CRC or does not decompress is skipped and every
+    intact chunk after it is read (:mod:`agentcomm.record.walk`); ``status`` (if given) says
+    what was found, including the byte ranges lost.
     """
     p = check_file(path)
     st = status if status is not None else ScanStatus()
-    st.size = p.stat().st_size
-    with open(p, "rb") as f:
-        reader = StreamReader(f, emit_chunks=True, record_size_limit=1 << 32)
-        try:
-            for rec in reader.records:
-                if isinstance(rec, Chunk):
-                    inner = breakup_chunk(rec, validate_crc=True)
-                    st.chunks += 1
-                    for r in inner:
-                        if isinstance(r, Message):
-                            st.messages += 1
-                        yield r
-                elif isinstance(rec, Message):
-                    st.messages += 1
-                    yield rec
-                elif isinstance(rec, (Schema, Channel, Metadata)):
-                    yield rec
-                elif isinstance(rec, (DataEnd, Footer)):
-                    # Everything after DataEnd is summary (repeated schemas, indexes): the
-                    # data is complete; the file is finished when it also ends in its footer.
-                    st.data_complete = True
-                    st.finished = has_footer(p)
-                    if not st.finished:
-                        st.stopped = "the data is complete but the summary/footer is damaged"
-                    return
-        except EndOfFile:
-            st.stopped = "the file ends inside a record (the writer was cut off)"
-        except (McapError, struct.error, zlib.error, ValueError, EOFError, OSError,
-                MemoryError) as exc:  # zstd errors are ZstdError(Exception): see below
-            st.stopped = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
-        except Exception as exc:  # noqa: BLE001 - zstandard.ZstdError and kin
-            if type(exc).__module__.startswith("zstandard"):
-                st.stopped = f"corrupt chunk: {exc}"
-            else:
-                raise
-        if not st.finished and st.stopped is None:
-            st.stopped = "end of file before the footer"
+    integ = st.integrity
+    for _, rec in walk(p, integ):
+        if isinstance(rec, Message):
+            st.messages += 1
+            yield rec
+        elif isinstance(rec, (Schema, Channel, Metadata)):
+            yield rec
+    st.size = integ.size
+    st.chunks = integ.chunks
+    st.finished = integ.finished
+    st.data_complete = integ.data_end is not None
+    st.lost = list(integ.lost)
+    if integ.intact:
+        st.stopped = None
+    elif integ.cut is not None:
+        st.stopped = f"the file ends inside a record at byte {integ.cut.start:,} (the writer " \
+                     "was cut off)"
+    elif integ.lost:
+        st.stopped = "corrupt data: " + "; ".join(str(x) for x in integ.lost[:3])
+    elif integ.footer and integ.summary_problem:
+        st.stopped = "the summary/index is damaged: " + integ.summary_problem
+    elif integ.data_end is not None:
+        st.stopped = "the data is complete but the summary/footer is damaged"
+    else:
+        st.stopped = "end of file before the footer"
 
 
 def has_footer(path: str | Path) -> bool:
@@ -126,7 +142,37 @@ def has_footer(path: str | Path) -> bool:
 def messages(path: str | Path, topics: set[str] | None = None,
              status: ScanStatus | None = None, metadata: dict[str, dict] | None = None
              ) -> Iterator[Msg]:
-    """Messages (optionally of some topics only); ``metadata`` collects Metadata records."""
+    """Messages (optionally of some topics only); ``metadata`` collects Metadata records.
+
+    A split recording (``NAME.0000.mcap``, ``NAME.0001.mcap``, ...; given by its name or any
+    part) is read as one, part after part; ``status`` then sums them up."""
+    parts = parts_of(path)
+    if len(parts) == 1:
+        yield from _messages(parts[0], topics, status, metadata)
+        return
+    total = status if status is not None else ScanStatus()
+    for i, part in enumerate(parts):
+        st = ScanStatus()
+        yield from _messages(part, topics, st, metadata)
+        _merge(total, st, part, first=i == 0)
+
+
+def _merge(total: ScanStatus, part: ScanStatus, path: Path, first: bool) -> None:
+    total.size += part.size
+    total.chunks += part.chunks
+    total.messages += part.messages
+    total.finished = part.finished if first else total.finished and part.finished
+    total.data_complete = part.data_complete if first else (total.data_complete
+                                                            and part.data_complete)
+    total.lost += part.lost
+    total.integrity = part.integrity
+    total.parts.append((path.name, part.integrity))
+    problems = [f"{name}: {integ.state()}" for name, integ in total.parts if not integ.intact]
+    total.stopped = "; ".join(problems) if problems else None
+
+
+def _messages(path: Path, topics: set[str] | None, status: ScanStatus | None,
+              metadata: dict[str, dict] | None) -> Iterator[Msg]:
     channels: dict[int, Channel] = {}
     for rec in scan(path, status):
         if isinstance(rec, Message):
@@ -167,6 +213,7 @@ class Episode:
     tx: list[dict[str, Any]] = field(default_factory=list)
     rx: list[dict[str, Any]] = field(default_factory=list)
     truth: list[dict[str, Any]] = field(default_factory=list)
+    decisions: list[dict[str, Any]] = field(default_factory=list)
     first_ns: int | None = None
     last_ns: int | None = None
     step_ns: dict[int, int] = field(default_factory=dict)  # earliest log_time of each step
@@ -181,7 +228,7 @@ def _release(episodes: dict[int, Episode], m: Msg) -> None:
     from agentcomm.wire import Header, Kind, WireError
 
     try:
-        h = Header.unpack(m.data)
+        h = Header.unpack(m.raw)
     except WireError:
         return
     if h.kind is not Kind.DATA:
@@ -213,12 +260,13 @@ class Recording:
         counts: dict[str, int] = {}
         raw: list[Msg] = []
         start = end = None
-        kinds = {S.TOPIC_TX: "tx", S.TOPIC_RX: "rx", S.TOPIC_TRUTH: "truth"}
+        kinds = {S.TOPIC_TX: "tx", S.TOPIC_RX: "rx", S.TOPIC_TRUTH: "truth",
+                 S.TOPIC_DECISIONS: "decisions"}
         for m in messages(path, status=status, metadata=meta):
             counts[m.topic] = counts.get(m.topic, 0) + 1
             start = m.log_time if start is None else min(start, m.log_time)
             end = m.log_time if end is None else max(end, m.log_time)
-            if m.encoding != "json":
+            if m.encoding != "json" or m.is_wire:
                 if wire:
                     raw.append(m)
                 if m.topic.startswith(S.WIRE_PREFIX + "rx/"):
@@ -235,6 +283,8 @@ class Recording:
             ep.first_ns = m.log_time if ep.first_ns is None else min(ep.first_ns, m.log_time)
             ep.last_ns = m.log_time if ep.last_ns is None else max(ep.last_ns, m.log_time)
             kind = kinds.get(m.topic)
+            if kind == "truth":
+                obj = legacy_truth(obj)
             if kind is not None:
                 getattr(ep, kind).append(obj)
                 st = obj.get("step")

@@ -159,3 +159,154 @@ def test_run_episodes_is_run_batch(task, method, channel):
         assert (getattr(a, k) == getattr(b, k)).all(), k
     for k, v in a.trace.items():
         assert (v == b.trace[k]).all(), k
+
+
+# --- replay checks every record -------------------------------------------------------------
+
+def _drops_instead_of_deliveries(path, n: int):
+    """Rewrite ``n`` delivered copies as lost: their tx record says dropped (loss) and their
+    delivery record is removed, consistently, as a careful forger would."""
+    rec = Recording.load(path)
+    victims = {(e, x["send_step"], x["link"], x["copy"]) for e, ep in rec.episodes.items()
+               for x in ep.rx if x["event"] == "delivered"}
+    victims = set(sorted(victims)[:n])
+
+    def edit(topic, o):
+        if topic == S.TOPIC_RX and o["event"] == "delivered" and (
+                o["episode"], o["send_step"], o["link"], o["copy"]) in victims:
+            return None
+        if topic == S.TOPIC_TX and (o["episode"], o["step"], o["link"], o["copy"]) in victims:
+            return {**o, "event": "dropped", "reason": "loss", "arrival": -1, "delay": -1,
+                    "flags": []}
+        return o
+    return edit
+
+
+def test_replay_finds_delivered_copies_rewritten_as_drops(tmp_path, nav_loss):
+    from tamper import rewrite
+
+    runner = CliRunner()
+    assert runner.invoke(app, ["replay", str(nav_loss)]).exit_code == 0
+    bad = tmp_path / "forged.mcap"
+    assert rewrite(nav_loss, bad, _drops_instead_of_deliveries(nav_loss, 40)) == 80
+    res = runner.invoke(app, ["replay", str(bad), "--json"])
+    assert res.exit_code == 1, res.output
+    doc = json.loads(res.stdout)
+    first = doc["first_difference"]
+    assert "/agentcomm/channel/tx" in first and "event recorded 'dropped', replayed 'sent'" \
+        in first
+    assert doc["mismatches"] >= 1
+    res = runner.invoke(app, ["replay", str(bad)])
+    assert res.exit_code == 1 and "first record that disagrees" in res.stderr
+
+
+def test_replay_finds_a_changed_truth_record(tmp_path, nav_loss):
+    from tamper import rewrite
+
+    def edit(topic, o):
+        if topic == S.TOPIC_TRUTH and o["episode"] == 2 and o["step"] == 17:
+            o["agents"][1]["col"] += 1
+        return o
+    bad = tmp_path / "truth.mcap"
+    assert rewrite(nav_loss, bad, edit) == 1
+    res = CliRunner().invoke(app, ["replay", str(bad), "--json"])
+    assert res.exit_code == 1, res.output
+    doc = json.loads(res.stdout)
+    assert doc["first_difference"].startswith(
+        "episode 2 /agentcomm/env/truth (step 17): pos recorded")
+    assert [e["episode"] for e in doc["episodes"] if not e["match"]] == [2]
+
+
+def test_replay_finds_a_stale_repeat_or_corruption_edited(tmp_path):
+    from tamper import rewrite
+
+    path = record(tmp_path / "r.mcap", "cp", "full", C(conflict=0.1, stale_steps=2),
+                  episodes=2)
+    seen = {"stale": False, "corrupted": False}
+
+    def edit(topic, o):
+        if topic != S.TOPIC_RX or o["episode"] != 1:
+            return o
+        if o["event"] == "stale" and not seen["stale"]:
+            seen["stale"] = True
+            return {**o, "event": "delivered"}
+        if o["corrupted"] and not seen["corrupted"]:
+            seen["corrupted"] = True
+            return {**o, "corrupted": o["corrupted"] - 1}
+        return o
+    bad = tmp_path / "bad.mcap"
+    assert rewrite(path, bad, edit) == 2
+    res = CliRunner().invoke(app, ["replay", str(bad), "--json"])
+    assert res.exit_code == 1
+    doc = json.loads(res.stdout)
+    ep1 = next(e for e in doc["episodes"] if e["episode"] == 1)
+    assert ep1["differences"] == 2 and doc["mismatches"] == 1
+
+
+def test_analyze_warns_about_a_forged_recording(tmp_path, nav_loss):
+    from tamper import rewrite
+
+    bad = tmp_path / "forged.mcap"
+    rewrite(nav_loss, bad, _drops_instead_of_deliveries(nav_loss, 40))
+    res = CliRunner().invoke(app, ["analyze", str(bad), "--no-tags-file"])
+    assert res.exit_code == 0 and "disagrees with a replay" in res.stderr
+    res = CliRunner().invoke(app, ["analyze", str(nav_loss), "--no-tags-file"])
+    assert res.exit_code == 0 and "disagrees" not in res.stderr
+
+
+# --- decisions on record ----------------------------------------------------------------------
+
+def test_decisions_are_recorded_checked_and_read_by_analyze(tmp_path):
+    from tamper import rewrite
+
+    from agentcomm.record.analyze import analyze
+
+    path = record(tmp_path / "r.mcap", "nav", "full", C(loss=0.3), episodes=2)
+    rec = Recording.load(path)
+    ep = rec.episodes[0]
+    agents = [x for x in ep.decisions if x["role"] == "agent"]
+    coord = [x for x in ep.decisions if x["role"] == "coordinator"]
+    assert len(agents) == 4 * 50 and len(coord) == 50
+    # the coordinator's directive to each agent is the agent's current goal
+    for x, row in zip(coord, ep.truth, strict=True):
+        if x["step"] == 0:
+            assert [d["cell"] for d in x["directives"]] == [g[0] for g in row["goals"]]
+    # a move follows the directive when there is one: 4 = stay only on the directive's cell
+    assert {x["move"] for x in agents} <= {0, 1, 2, 3, 4}
+    base = analyze(rec, check=False)
+    assert base.recorded_decisions == 2
+
+    def forge(topic, o):  # agent 0 of episode 0 never decoded a directive
+        if topic == S.TOPIC_DECISIONS and o["episode"] == 0 and o["node"] == 0:
+            o["directive"] = -1
+        return o
+    bad = tmp_path / "bad.mcap"
+    assert rewrite(path, bad, forge) > 20  # the steps it had one
+    res = CliRunner().invoke(app, ["replay", str(bad), "--json"])
+    assert res.exit_code == 1
+    assert "/agentcomm/decisions (step" in json.loads(res.stdout)["first_difference"]
+    forged = analyze(Recording.load(bad), check=False)
+    span = [(t.first_step, t.last_step) for t in forged.tags
+            if t.episode == 0 and t.agent == 0 and t.kind == "waypoint_loss"]
+    before = [(t.first_step, t.last_step) for t in base.tags
+              if t.episode == 0 and t.agent == 0 and t.kind == "waypoint_loss"]
+    assert span != before and any(b - a >= 20 for a, b in span)  # read from the record
+
+
+@pytest.mark.parametrize("channel", [
+    C(loss=0.3, duplicate=0.2, reorder=0.1, jitter_ms=30.0),
+    C(ber=1e-4, rate_bps=200_000.0, queue_bytes=4000),
+    C(gemodel=(0.1, 0.3, 0.9, 0.02)),
+])
+def test_replay_checks_runs_of_every_channel_model(tmp_path, channel):
+    """The seeded re-run reproduces models the log's decisions alone could not drive
+    (queues, duplicates, bit errors): every record is compared."""
+    from foxglove_check import check_file
+
+    path = record(tmp_path / "r.mcap", "nav", "full", channel, episodes=2)
+    res = CliRunner().invoke(app, ["replay", str(path), "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert all(e["match"] for e in doc["episodes"]) and len(doc["episodes"]) == 2
+    assert all(e["compared"]["tx"] == 200 for e in doc["episodes"])
+    check_file(path)  # the channel settings still decode in Foxglove
