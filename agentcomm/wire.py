@@ -110,6 +110,9 @@ class Encoding(enum.IntEnum):
     Q4 = 2  # 4-bit levels 0..15, two elements per byte, high nibble first
 
 
+_KIND_OF: dict[Any, Kind] = dict(Kind._value2member_map_)
+_ENCODING_OF: dict[Any, Encoding] = dict(Encoding._value2member_map_)
+
 BITS: dict[Encoding, int] = {Encoding.NONE: 0, Encoding.F32: 32, Encoding.Q4: 4}
 """Bits per element: the published "payload bits" definition is elements x BITS[encoding]."""
 
@@ -156,6 +159,12 @@ def _check_range(name: str, value: int, hi: int) -> None:
 
 
 def _as_kind(value: Any) -> Kind:
+    try:  # a dict hit is what Kind(value) finds first, at a tenth of the cost (hot path)
+        kind = _KIND_OF.get(value)
+    except TypeError:
+        kind = None
+    if kind is not None:
+        return kind
     try:
         return Kind(value)
     except ValueError:
@@ -167,6 +176,12 @@ def _as_kind(value: Any) -> Kind:
 
 
 def _as_encoding(value: Any) -> Encoding:
+    try:  # as in _as_kind
+        encoding = _ENCODING_OF.get(value)
+    except TypeError:
+        encoding = None
+    if encoding is not None:
+        return encoding
     try:
         return Encoding(value)
     except ValueError:
@@ -449,7 +464,7 @@ def encode_data(
     encoding = _as_encoding(encoding)
     vec = _as_vector(values)
     payload = encode_payload(vec, encoding)
-    body = msgpack.packb({"n": int(vec.size), "p": payload}, use_bin_type=True)
+    body = _data_body(int(vec.size), payload)
     header = Header(
         Kind.DATA,
         sender,
@@ -464,9 +479,76 @@ def encode_data(
     return header.pack() + body
 
 
-def decode_data(message: bytes) -> DataMessage:
-    """Parse a DATA message; every deviation from the canonical encoding raises WireError."""
-    header, body = _unpack_body(message)
+def _data_body(n: int, payload: bytes) -> bytes:
+    """``msgpack.packb({"n": n, "p": payload}, use_bin_type=True)``, byte for byte, without
+    building the map (the proxy encodes every delivered copy; tests/test_wire.py checks it)."""
+    if n < 0x80:
+        head = b"\x82\xa1n" + bytes((n,))
+    elif n < 0x100:
+        head = b"\x82\xa1n\xcc" + bytes((n,))
+    elif n < 0x10000:
+        head = b"\x82\xa1n\xcd" + n.to_bytes(2, "big")
+    else:
+        head = b"\x82\xa1n\xce" + n.to_bytes(4, "big")
+    size = len(payload)
+    if size < 0x100:
+        return head + b"\xa1p\xc4" + bytes((size,)) + payload
+    if size < 0x10000:
+        return head + b"\xa1p\xc5" + size.to_bytes(2, "big") + payload
+    return head + b"\xa1p\xc6" + size.to_bytes(4, "big") + payload
+
+
+def _canonical_data_body(message: bytes) -> tuple[int, bytes] | None:
+    """(n, payload) when the body after the header is in the form :func:`_data_body` makes
+    (the only form encode_data produces), read without msgpack; None for anything else, which
+    then takes the general path and its error messages."""
+    b = message
+    if b[HEADER_SIZE:HEADER_SIZE + 3] != b"\x82\xa1n" or len(b) < HEADER_SIZE + 7:
+        return None
+    pos = HEADER_SIZE + 3
+    c = b[pos]
+    if c < 0x80:
+        n, pos = c, pos + 1
+    elif c == 0xCC:
+        n, pos = b[pos + 1], pos + 2
+    elif c == 0xCD:
+        n, pos = int.from_bytes(b[pos + 1:pos + 3], "big"), pos + 3
+    elif c == 0xCE:
+        n, pos = int.from_bytes(b[pos + 1:pos + 5], "big"), pos + 5
+    else:
+        return None
+    if b[pos:pos + 2] != b"\xa1p":
+        return None
+    pos += 2
+    c = b[pos] if pos < len(b) else -1
+    if c == 0xC4:
+        size, pos = (b[pos + 1] if pos + 1 < len(b) else -1), pos + 2
+    elif c == 0xC5:
+        size, pos = int.from_bytes(b[pos + 1:pos + 3], "big"), pos + 3
+    elif c == 0xC6:
+        size, pos = int.from_bytes(b[pos + 1:pos + 5], "big"), pos + 5
+    else:
+        return None
+    if size < 0 or pos + size != len(b):
+        return None
+    return n, bytes(b[pos:])
+
+
+def decode_data(message: bytes, header: Header | None = None) -> DataMessage:
+    """Parse a DATA message; every deviation from the canonical encoding raises WireError.
+
+    ``header`` is ``Header.unpack(message)`` when the caller has it already (it is not parsed
+    twice)."""
+    fast = None
+    if header is None:
+        header = Header.unpack(message)
+    if header.kind is Kind.DATA:
+        fast = _canonical_data_body(message)
+    if fast is not None:
+        n, payload = fast
+        body = {"n": n, "p": payload}
+    else:
+        header, body = _unpack_body(message)
     if header.kind is not Kind.DATA:
         raise WireError(f"kind {header.kind.name} is not DATA")
     if type(body) is not dict:

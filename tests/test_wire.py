@@ -715,3 +715,51 @@ def test_public_api() -> None:
     assert [(e.name, e.value) for e in Encoding] == [("NONE", 0), ("F32", 1), ("Q4", 2)]
     for name in wire.__all__:
         assert hasattr(wire, name)
+
+
+def test_data_body_fast_paths_equal_msgpack(monkeypatch) -> None:
+    """The proxy's fast DATA body (built and read without msgpack) is msgpack's canonical
+    form byte for byte, and reading it gives what the general path gives, for every size
+    class of n and of the payload, and for corrupted bodies too (issue 11)."""
+    import msgpack
+
+    from agentcomm import wire as w
+
+    rng = np.random.default_rng(11)
+    for n in (0, 1, 7, 127, 128, 255, 256, 4000, 65535, 65536):
+        for enc in (w.Encoding.F32, w.Encoding.Q4):
+            if n == 65536 and enc is w.Encoding.F32:
+                continue  # over MAX_BODY
+            payload = bytes(rng.integers(0, 256, w._payload_len(n, enc), dtype=np.uint8))
+            assert w._data_body(n, payload) == msgpack.packb({"n": n, "p": payload},
+                                                             use_bin_type=True)
+            values = rng.random(n).astype(np.float32)
+            msg = w.encode_data(sender=1, receiver=2, stamp=3, seq=4, copy=0, episode=5,
+                                values=values, encoding=enc)
+            fast = w.decode_data(msg)
+            header, body = w._unpack_body(msg)
+            assert (body["n"], body["p"]) == w._canonical_data_body(msg)
+            assert fast.header == header
+            np.testing.assert_array_equal(fast.values, w.decode_payload(body["p"], n, enc))
+    def outcome(message: bytes) -> tuple:
+        try:
+            dm = w.decode_data(message)
+        except w.WireError as exc:
+            return ("error", str(exc))
+        return ("ok", dm.header, dm.values.tobytes())
+
+    msg = w.encode_data(sender=1, receiver=2, stamp=3, seq=4, copy=0, episode=5,
+                        values=np.ones(300, np.float32), encoding=w.Encoding.F32)
+    fast_read = 0
+    for i in range(w.HEADER_SIZE, w.HEADER_SIZE + 12):  # every byte of the body's framing
+        for v in (0x00, 0x7F, 0xCC, 0xCD, 0xCE, 0xC4, 0xC5, 0xC6, 0xFF):
+            bad = msg[:i] + bytes((v,)) + msg[i + 1:]
+            fast_read += w._canonical_data_body(bad) is not None
+            got = outcome(bad)
+            monkeypatch.setattr(w, "_canonical_data_body", lambda _m: None)
+            general = outcome(bad)
+            monkeypatch.undo()
+            assert got[0] == general[0], (i, v, got, general)  # accepted by both or neither
+            if got[0] == "ok":
+                assert got == general
+    assert fast_read > 0

@@ -333,6 +333,43 @@ class StepResult:
     messages: list[tuple[int, bytes]]  # (receiver, wire message), DATA first then END_OF_STEP
 
 
+def step_messages(topo: Topology, episode: int, t: int, d: Delivery, row: int,
+                  bits: np.ndarray, rx_seq: np.ndarray,
+                  receivers: list[int]) -> list[tuple[int, bytes]]:
+    """The wire messages of one episode's step: every handed copy (row ``row`` of the
+    delivery ``d``) on its receiver's key, then an END_OF_STEP to every receiver.  ``bits``
+    (L, T, C) are the bits per element the copies were sent with; ``rx_seq`` (L,) the links'
+    sequence counters, advanced here."""
+    messages: list[tuple[int, bytes]] = []
+    stale: dict[int, list[int]] = {r: [] for r in receivers}
+    count = dict.fromkeys(receivers, 0)
+    present = np.flatnonzero(d.present[row])
+    if present.size:
+        send_steps = d.send_step[row, present].tolist()
+        copies = d.copy[row, present].tolist()
+        kepts = d.kept[row, present].tolist()
+        stales = d.stale[row, present].tolist()
+        bits_of = bits[present, d.send_step[row, present], d.copy[row, present]].tolist()
+        seqs = rx_seq[present].tolist()
+        content = d.content[row]
+        links = topo.links
+        for k, li in enumerate(present.tolist()):
+            s, r, _ = links[li]
+            sc, kept = send_steps[k], kepts[k]
+            messages.append((r, encode_data(sender=s, receiver=r, stamp=sc % _U16,
+                                            seq=seqs[k] % _U16, copy=copies[k],
+                                            episode=episode, values=content[li, :kept],
+                                            encoding=encoding_of(bits_of[k]))))
+            count[r] += 1
+            if stales[k]:
+                stale[r].append(s)
+        rx_seq[present] += 1
+    for r in receivers:
+        messages.append((r, _control(Kind.END_OF_STEP, PROXY, r, t, episode,
+                                     {"t": t, "n": count[r], "stale": stale[r]})))
+    return messages
+
+
 class ProxyEpisode:
     """The channel of one episode: copies in from ``tx``, deliveries out on ``rx``."""
 
@@ -409,24 +446,8 @@ class ProxyEpisode:
         d = self.channel.deliver(t)
         self.bits[:, t, :] = tx.bits[0]
         self.sent_slots += int(out.sent.any(axis=-1).sum()) if out.sent.size else 0
-        messages: list[tuple[int, bytes]] = []
-        ep = self.spec.episode
-        stale: dict[int, list[int]] = {r: [] for r in self.receivers}
-        count = dict.fromkeys(self.receivers, 0)
-        for li in np.flatnonzero(d.present[0]):
-            s, r, _ = self.topo.links[li]
-            sc, c, kept = int(d.send_step[0, li]), int(d.copy[0, li]), int(d.kept[0, li])
-            encoding = encoding_of(int(self.bits[li, sc, c]))
-            messages.append((r, encode_data(sender=s, receiver=r, stamp=sc % _U16,
-                                            seq=int(self.rx_seq[li]) % _U16, copy=c, episode=ep,
-                                            values=d.content[0, li, :kept], encoding=encoding)))
-            self.rx_seq[li] += 1
-            count[r] += 1
-            if d.stale[0, li]:
-                stale[r].append(s)
-        for r in self.receivers:
-            messages.append((r, _control(Kind.END_OF_STEP, PROXY, r, t, ep,
-                                         {"t": t, "n": count[r], "stale": stale[r]})))
+        messages = step_messages(self.topo, self.spec.episode, t, d, 0, self.bits, self.rx_seq,
+                                 self.receivers)
         for s in self.senders:
             self.pending[s] = []
         self.ended = set()

@@ -19,7 +19,15 @@ from typing import Any
 from agentcomm.protocol.admission import PlanGate
 from agentcomm.protocol.hooks import NullObserver, ProxyObserver
 from agentcomm.protocol.hostile import SequenceGuard, reject_unstarted, rejection_report
-from agentcomm.protocol.lockstep import PROXY, EpisodeSpec, ProtocolError, ProxyEpisode, control
+from agentcomm.protocol.batch import ProxyBatch, batch_key
+from agentcomm.protocol.lockstep import (
+    PROXY,
+    EpisodeSpec,
+    ProtocolError,
+    ProxyEpisode,
+    StepResult,
+    control,
+)
 from agentcomm.settings import ChannelSettings
 from agentcomm.transport.runtime import RoleConfig, Runtime, log
 from agentcomm.wire import ENVIRONMENT, Header, Kind, WireError, decode_control, decode_data
@@ -37,6 +45,8 @@ class Proxy:
         self.n_early = 0
         self.copies_in = 0
         self.copies_out = 0
+        self.starting: dict[int, EpisodeSpec] = {}  # lockstep starts of this loop iteration
+        self.batching = not os.environ.get("AGENTCOMM_NO_BATCH")  # one channel per episode
         claimed = rt.config.claims.get("channel")
         self.claimed = ChannelSettings.from_dict(claimed) if claimed else None
         self.gate = PlanGate()  # issue 10: starts only of the published plan
@@ -56,6 +66,7 @@ class Proxy:
                 if hasattr(ep, "close"):
                     ep.close()
             self.episodes.clear()
+            self.starting.clear()  # lockstep starts of the old run not opened yet
             self.guards.clear()
             self.finished.clear()
             # self.early stays: copies of the new run's first episodes can arrive before
@@ -92,25 +103,51 @@ class Proxy:
         if spec.episode in self.episodes or spec.episode in self.finished:
             self.rt.reject(f"{key}: duplicate start of episode {spec.episode} (replayed)")
             return
-        if spec.clock != "realtime":
-            self.guards[spec.episode] = SequenceGuard()
-        if spec.clock == "realtime":
-            from agentcomm.roles.realtime import RealtimeProxyEpisode
-            self.episodes[spec.episode] = RealtimeProxyEpisode(spec, self)
-        else:
-            self.episodes[spec.episode] = ProxyEpisode(spec)
+        if spec.episode in self.starting:
+            self.rt.reject(f"{key}: duplicate start of episode {spec.episode} (replayed)")
+            return
         self.digests[spec.episode] = spec.digest
         self.acks[spec.episode] = {}
         spec_hook = getattr(self.observer, "on_episode_spec", None)  # optional (the recorder)
         if spec_hook is not None:
             spec_hook(spec.episode, spec.to_body())
         self.observer.on_episode_start(spec.episode, spec.seed, spec.settings)
-        for k, p in self.early.pop(spec.episode, []):
+        if spec.clock == "realtime":
+            from agentcomm.roles.realtime import RealtimeProxyEpisode
+            self._open(spec.episode, RealtimeProxyEpisode(spec, self))
+            return
+        # Lockstep: the episodes started within this event-loop iteration share one channel
+        # (agentcomm/protocol/batch.py); their copies wait in `early` until it exists.
+        self.guards[spec.episode] = SequenceGuard()
+        if not self.starting:
+            self.rt.loop.call_soon(self._open_batches)
+        self.starting[spec.episode] = spec
+
+    def _open_batches(self) -> None:
+        starting, self.starting = self.starting, {}
+        groups: dict[tuple, list[EpisodeSpec]] = {}
+        for spec in starting.values():
+            groups.setdefault(batch_key(spec), []).append(spec)
+        for specs in groups.values():
+            if self.batching:
+                members = ProxyBatch(specs).members
+            else:
+                members = [ProxyEpisode(s) for s in specs]
+            for m in members:
+                self._open(m.spec.episode, m)
+
+    def _open(self, episode: int, ep: Any) -> None:
+        self.episodes[episode] = ep
+        for k, p in self.early.pop(episode, []):
             self.n_early -= 1
-            self.on_tx(k, p)
+            self.handle_tx(k, p)
 
     def on_tx(self, key: str, payload: bytes) -> None:
         self.observer.on_raw(key, payload)
+        self.handle_tx(key, payload)
+
+    def handle_tx(self, key: str, payload: bytes) -> None:
+        """A message on ``tx/*`` (recorded already: one kept early is not recorded twice)."""
         try:
             header = Header.unpack(payload)
         except WireError as exc:
@@ -133,7 +170,7 @@ class Proxy:
             if sender != ("coordinator" if header.sender == 0xFFFE else str(header.sender)):
                 raise ProtocolError(f"message from node {header.sender} on {key}")
             if header.kind is Kind.DATA:
-                dm = decode_data(payload)
+                dm = decode_data(payload, header)
                 guard = self.guards.get(header.episode)
                 if guard is not None:
                     if header.stamp != ep.t % 65536:
@@ -159,8 +196,17 @@ class Proxy:
         except (WireError, ProtocolError, KeyError, IndexError, ValueError) as exc:
             self.rt.reject(f"{key} (episode {header.episode}): {type(exc).__name__}: {exc}")
             return
-        if res is not None:
-            self.publish_step(header.episode, ep, res)
+        self.publish_steps(res, ep)
+
+    def publish_steps(self, res: Any, ep: Any) -> None:
+        """Publish what a step produced: a StepResult of ``ep``, or (episode, result) pairs
+        of a batch, or nothing (None)."""
+        if res is None:
+            return
+        if isinstance(res, StepResult):
+            res = [(ep, res)]
+        for member, r in res:
+            self.publish_step(member.spec.episode, member, r)
 
     def publish_step(self, episode: int, ep: Any, res: Any) -> None:
         topo = ep.topo
@@ -229,7 +275,9 @@ class Proxy:
         if ep is not None:
             self.finished.add(episode)
         if ep is not None and hasattr(ep, "close"):
-            ep.close()
+            self.publish_steps(ep.close(), None)  # a batch member: the others step without it
+        if self.starting.pop(episode, None) is not None:
+            self.finished.add(episode)
 
 
 async def run(config: RoleConfig, observer: ProxyObserver | None = None) -> int:
