@@ -98,7 +98,8 @@ def raw_zenoh(connect: str, size: int, n: int) -> float:
 
 def cpu_s(pid: int) -> float:
     """User + system CPU seconds of process ``pid`` so far (all its threads)."""
-    fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    with open(f"/proc/{pid}/stat") as fh:
+        fields = fh.read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
@@ -230,7 +231,8 @@ def drive(args: argparse.Namespace) -> dict:
         hub.close()
     return {"task": args.task, "episodes": len(specs), "steps": n_steps, "copies_in": copies_in,
             "copies_out": state["out"], "loop_s": loop_s, "copies_per_s": copies_in / loop_s,
-            "raw_msgs_per_s": raw, "proxy_cpu_s": cpu, "cpu_us_per_copy": 1e6 * cpu / copies_in, "size": size, "precompute_s": pre_s,
+            "raw_msgs_per_s": raw, "proxy_cpu_s": cpu, "cpu_us_per_copy": 1e6 * cpu / copies_in,
+            "size": size, "precompute_s": pre_s,
             "record": not args.no_record, "log": err.strip().splitlines()[-1:] if err else []}
 
 

@@ -23,7 +23,8 @@ from agentcomm.wire import COORDINATOR, Header, Kind, decode_control, decode_dat
 
 CHANNELS = [ChannelSettings(), ChannelSettings(loss=0.5), ChannelSettings(latency_ms=80),
             ChannelSettings(async_steps=2), ChannelSettings(stale_steps=2),
-            ChannelSettings(conflict=0.3), ChannelSettings(bandwidth=0.5), ChannelSettings(budget=0.5),
+            ChannelSettings(conflict=0.3), ChannelSettings(bandwidth=0.5),
+            ChannelSettings(budget=0.5),
             ChannelSettings(loss=0.3, burst=0.8)]
 
 

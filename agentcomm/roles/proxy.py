@@ -17,9 +17,9 @@ import os
 from typing import Any
 
 from agentcomm.protocol.admission import PlanGate
+from agentcomm.protocol.batch import ProxyBatch, batch_key
 from agentcomm.protocol.hooks import NullObserver, ProxyObserver
 from agentcomm.protocol.hostile import SequenceGuard, reject_unstarted, rejection_report
-from agentcomm.protocol.batch import ProxyBatch, batch_key
 from agentcomm.protocol.lockstep import (
     PROXY,
     EpisodeSpec,
