@@ -55,8 +55,10 @@ __all__ = [
     "decode_control",
     "decode_data",
     "decode_payload",
+    "data_with_body",
     "encode_control",
     "encode_data",
+    "encode_data_body",
     "encode_payload",
     "quantize4",
     "serial_newer",
@@ -359,6 +361,9 @@ def quantize4(values: np.ndarray) -> np.ndarray:
 
 def _as_vector(values: Any) -> np.ndarray:
     """``values`` as a 1-D float32 array within MAX_ELEMENTS, else WireError."""
+    if (type(values) is np.ndarray and values.dtype == np.float32 and values.ndim == 1
+            and values.size <= MAX_ELEMENTS):
+        return values  # already what the wire carries (the roles' hot path)
     try:
         with np.errstate(over="ignore"):  # float64 beyond float32 range becomes inf, as cast
             vec = np.asarray(values, dtype=np.float32)
@@ -462,9 +467,21 @@ def encode_data(
 ) -> bytes:
     """A DATA message carrying 1-D ``values`` in ``encoding``; stamp and seq taken mod 2**16."""
     encoding = _as_encoding(encoding)
+    return data_with_body(sender=sender, receiver=receiver, stamp=stamp, seq=seq, copy=copy,
+                          episode=episode, encoding=encoding,
+                          body=encode_data_body(values, encoding))
+
+
+def encode_data_body(values: np.ndarray, encoding: Encoding) -> bytes:
+    """The body of a DATA message carrying ``values``: made once, it can go to many links
+    with :func:`data_with_body` (``encode_data`` is the two together)."""
     vec = _as_vector(values)
-    payload = encode_payload(vec, encoding)
-    body = _data_body(int(vec.size), payload)
+    return _data_body(int(vec.size), encode_payload(vec, encoding))
+
+
+def data_with_body(*, sender: int, receiver: int, stamp: int, seq: int, copy: int,
+                   episode: int, encoding: Encoding, body: bytes) -> bytes:
+    """A DATA message from a body made by :func:`encode_data_body` with ``encoding``."""
     header = Header(
         Kind.DATA,
         sender,
@@ -472,7 +489,7 @@ def encode_data(
         _as_int("stamp", stamp) % _U16,
         _as_int("seq", seq) % _U16,
         copy,
-        encoding,
+        _as_encoding(encoding),
         episode,
         len(body),
     )

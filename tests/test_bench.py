@@ -19,6 +19,7 @@ from agentcomm.bench.conditions import (
 )
 from agentcomm.bench.results import (
     EPISODE_FIELDS,
+    REQUIRED_FIELDS,
     SUMMARY_FIELDS,
     _csv,
     json_document,
@@ -178,7 +179,10 @@ def test_dedup_equals_running_every_condition_separately(small_sweep):
 
 
 def test_golden_per_episode_results(small_sweep):
-    text = _csv(small_sweep.episodes, EPISODE_FIELDS)
+    # The result columns; the timing columns (issue 11) are zero in process.
+    assert all(not r.timing_flagged and r.late_copies == r.overrun_steps == 0
+               for r in small_sweep.episodes)
+    text = _csv(small_sweep.episodes, REQUIRED_FIELDS)
     digest = hashlib.sha256(text.encode()).hexdigest()
     assert digest == GOLDEN_SWEEP, (
         "per-episode results of a small sweep changed. If that is intended (a rule or a task "

@@ -13,7 +13,7 @@ import io
 import json
 import math
 import platform
-from dataclasses import asdict, fields
+from dataclasses import MISSING, asdict, fields
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +23,8 @@ from agentcomm.bench.sweep import BenchResults, EpisodeRecord, SummaryRecord, su
 
 EPISODE_FIELDS = [f.name for f in fields(EpisodeRecord)]
 SUMMARY_FIELDS = [f.name for f in fields(SummaryRecord)]
+#: Columns every results.csv has (the timing columns of issue 11 default when absent).
+REQUIRED_FIELDS = [f.name for f in fields(EpisodeRecord) if f.default is MISSING]
 
 
 def _cell(v: Any) -> str:
@@ -140,6 +142,8 @@ def _jsonable(d: dict[str, Any]) -> dict[str, Any]:
 def _parse(value: str, typ: str) -> Any:
     if value == "":
         return None
+    if typ == "bool":
+        return value == "True"
     if "int" in typ and "float" not in typ:
         return int(value)
     if "float" in typ:
@@ -152,11 +156,13 @@ def read_episodes(path: Path) -> list[EpisodeRecord]:
     types = {f.name: str(f.type) for f in fields(EpisodeRecord)}
     with open(path, newline="") as fh:
         reader = csv.DictReader(fh)
-        missing = set(EPISODE_FIELDS) - set(reader.fieldnames or [])
+        have = set(reader.fieldnames or [])
+        missing = set(REQUIRED_FIELDS) - have
         if missing:
             raise ValueError(f"{path} is not an agentcomm results.csv: missing columns "
                              f"{sorted(missing)}")
-        return [EpisodeRecord(**{k: _parse(row[k], types[k]) for k in EPISODE_FIELDS})
+        names = [k for k in EPISODE_FIELDS if k in have]  # timing columns came later
+        return [EpisodeRecord(**{k: _parse(row[k], types[k]) for k in names})
                 for row in reader]
 
 

@@ -47,6 +47,14 @@ class EpisodeRecord:
     payload_bits_per_step: float
     wire_bytes_per_step: float
     sent_fraction: float
+    # Timing fidelity of a realtime networked episode (agentcomm/protocol/fidelity.py); zero
+    # and False in process and in lockstep, where no timer can be late.
+    late_copies: int = 0
+    late_actions: int = 0
+    overrun_steps: int = 0
+    max_lateness_ms: float = 0.0
+    max_queue: int = 0
+    timing_flagged: bool = False
 
 
 @dataclass(frozen=True)

@@ -125,6 +125,10 @@ def up(
         "--no-record", help="do not record the run", rich_help_panel=opt.OUTPUT_PANEL)] = False,
     debug: opt.Debug = False,
     run_key: RunKey = None, insecure: Insecure = False,
+    strict_timing: Annotated[bool, typer.Option(
+        "--strict-timing", help="exit 3 when any realtime episode is flagged: the host, not "
+        "the channel, made copies or actions late (docs/networked.md, Timing fidelity)",
+        rich_help_panel=opt.OUTPUT_PANEL)] = False,
 ) -> None:
     """Run episodes with every role as its own process over Zenoh (loopback by default).
 
@@ -196,10 +200,15 @@ def up(
             err.print(f"the roles' logs are kept in {outcome.logdir}")
         _exit(outcome.code)
     results = outcome.results
+    from agentcomm.protocol.fidelity import summarize, timing_line
+    fidelity = summarize(results.episodes)
+    ok = not fidelity["flagged_episodes"]
+    code = 3 if strict_timing and not ok else 0
     if as_json:
         from agentcomm.bench.results import json_document
-        sys.stdout.write(json.dumps(json_document(results, processes=outcome.processes)) + "\n")
-        _exit(0)
+        sys.stdout.write(json.dumps(json_document(
+            results, processes=outcome.processes, fidelity=fidelity, fidelity_ok=ok)) + "\n")
+        _exit(code)
     print_summary(results, title="agentcomm up")
     if record is not None:
         nxt = f"agentcomm analyze {record}   (failure modes, tagged per episode)"
@@ -207,7 +216,12 @@ def up(
         nxt = "agentcomm up ... without --no-record, then agentcomm analyze runs/RUN.mcap"
     explain(results, next_step=nxt, recording=record)
     err.print(f"{len(results.episodes)} episodes through {len(outcome.processes)} processes "
-              f"in {results.seconds:.2f} s (run {opts.run})")
+              f"in {results.seconds:.2f} s (run {opts.run}); {timing_line(fidelity, clock)}")
+    if code:
+        err.print("[bold red]error:[/] --strict-timing: flagged episodes (rows "
+                  f"{', '.join(str(f['row']) for f in fidelity['flagged'][:20])}); run on an "
+                  "idle host, with a longer --step-ms, or fewer agents/--concurrency")
+    _exit(code)
 
 
 @opt.flags(run=opt.UP_DEFAULTS, channel=True)

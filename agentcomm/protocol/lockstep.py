@@ -57,8 +57,10 @@ from agentcomm.wire import (
     Header,
     Kind,
     WireError,
+    data_with_body,
     decode_control,
     encode_data,
+    encode_data_body,
 )
 
 _U16 = 1 << 16
@@ -300,11 +302,11 @@ class SenderEpisode:
                         continue
                     n = int(enc.n[0, j, c])
                     encoding = encoding_of(int(enc.bits[0, j, c]))
-                    values = enc.content[0, j, :n]
+                    body = encode_data_body(enc.content[0, j, :n], encoding)  # once per copy
                     for li, r in self.links[m]:
-                        out.append(encode_data(sender=self.node, receiver=r, stamp=t % _U16,
-                                               seq=int(self.seq[li]) % _U16, copy=c, episode=ep,
-                                               values=values, encoding=encoding))
+                        out.append(data_with_body(sender=self.node, receiver=r, stamp=t % _U16,
+                                                  seq=int(self.seq[li]) % _U16, copy=c,
+                                                  episode=ep, encoding=encoding, body=body))
                         self.seq[li] += 1
         out.append(_control(Kind.END_OF_STEP, self.node, BROADCAST, t, ep,
                             {"t": t, "copies": len(out), "d": self.digest}))
@@ -591,11 +593,14 @@ class ActBatch:
 
 
 def action_message(episode: int, agent: int, t: int, action: np.ndarray,
-                   digest: str | None = None) -> bytes:
-    """An agent's action; ``digest`` (issue 10) acknowledges the spec the agent runs."""
+                   digest: str | None = None, late: bool = False) -> bytes:
+    """An agent's action; ``digest`` (issue 10) acknowledges the spec the agent runs;
+    ``late`` (realtime, issue 11) says it acted after its deadline."""
     body: dict[str, Any] = {"t": t, "a": pack_array(action)}
     if digest is not None:
         body["d"] = digest
+    if late:
+        body["late"] = 1
     return control(episode, t, agent, ENVIRONMENT, body)
 
 

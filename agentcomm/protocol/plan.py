@@ -8,6 +8,7 @@ from typing import Any
 
 from agentcomm.bench.conditions import BenchSettings, Condition
 from agentcomm.bench.sweep import EpisodeRecord
+from agentcomm.protocol.fidelity import EpisodeFidelity
 from agentcomm.protocol.lockstep import EpisodeSpec
 from agentcomm.settings import ChannelSettings, SettingsError
 from agentcomm.tasks import make_task
@@ -48,10 +49,13 @@ def needs_coordinator(settings: BenchSettings) -> bool:
                for t in settings.tasks)
 
 
-def record_of(p: PlannedEpisode, scores: dict[str, float], load: dict[str, Any]) -> EpisodeRecord:
-    """The result row, computed exactly as the in-process runner does."""
+def record_of(p: PlannedEpisode, scores: dict[str, float], load: dict[str, Any],
+              fidelity: EpisodeFidelity | None = None) -> EpisodeRecord:
+    """The result row, computed exactly as the in-process runner does; a realtime episode's
+    ``fidelity`` (agentcomm/protocol/fidelity.py) fills the timing columns."""
     steps = float(load["n_steps"])
     cond, spec = p.condition, p.spec
+    f = fidelity or EpisodeFidelity()
     return EpisodeRecord(
         task=spec.task, method=spec.method, impairment=cond.impairment, level=cond.level,
         severity=cond.severity, condition=p.label, episode=p.index, seed=spec.seed,
@@ -59,7 +63,10 @@ def record_of(p: PlannedEpisode, scores: dict[str, float], load: dict[str, Any])
         recall=scores.get("recall"), messages_per_step=load["messages"] / steps,
         payload_bits_per_step=load["payload_bits"] / steps,
         wire_bytes_per_step=load["wire_bytes"] / steps,
-        sent_fraction=float(load["sent_slots"] / (steps * max(load["n_messages"], 1))))
+        sent_fraction=float(load["sent_slots"] / (steps * max(load["n_messages"], 1))),
+        late_copies=f.late_copies, late_actions=f.late_actions, overrun_steps=f.overrun_steps,
+        max_lateness_ms=round(f.max_lateness_ms, 3), max_queue=f.max_queue,
+        timing_flagged=f.flagged)
 
 
 def merge_claims(settings: BenchSettings, given: set[str],

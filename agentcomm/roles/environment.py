@@ -29,6 +29,7 @@ import numpy as np
 from agentcomm.bench.conditions import BenchSettings
 from agentcomm.bench.sweep import BenchResults, EpisodeRecord, summarize_records
 from agentcomm.protocol.codec import unpack_array
+from agentcomm.protocol.fidelity import DEADLINE, EpisodeFidelity, slack_ms, step_overran
 from agentcomm.protocol.lockstep import PROXY, EnvEpisode, ProtocolError, control
 from agentcomm.protocol.plan import merge_claims, needs_coordinator, plan_episodes, record_of
 from agentcomm.protocol.text import printable
@@ -73,6 +74,7 @@ class Environment:
         self.total = 0
         self.started = time.perf_counter()
         self.proxy_restart = ProxyRestart(self)  # a lost proxy fails episodes, not the run
+        self.timing: dict[int, dict[str, Any]] = {}  # realtime lateness per episode in flight
 
     # -- liveliness -----------------------------------------------------------------------------
     def on_alive(self, key: str, _payload: bytes, deleted: bool) -> None:
@@ -225,6 +227,8 @@ class Environment:
                 self.rt.fail(Forgery(f"forgery: {why} (a start the environment did not "
                                      "send reached that agent)"))
                 return
+            if body.get("late") and header.episode in self.timing:  # acted after its deadline
+                self.timing[header.episode]["late_actions"] += 1
             if ep.on_action(agent, t, unpack_array(body["a"])):
                 fut = self.act_futs.get(header.episode)
                 if fut is not None and not fut.done():
@@ -294,6 +298,8 @@ class Environment:
         realtime = spec.clock == "realtime"
         step_s = spec.step_ms / 1000.0
         t0 = time.monotonic()
+        timing = self.timing[e] = {"overrun_steps": 0, "late_actions": 0,
+                                   "max_lateness_ms": 0.0}
         while not ep.done:
             self.proxy_restart.check()
             fut = self.act_futs[e] = loop.create_future()
@@ -304,8 +310,16 @@ class Environment:
                 # Agents act at their deadline (the end of the step period) with what arrived.
                 await self.rt.wait(fut, step_s * 1.5 + self.timeout, lambda e=e, ep=ep, t=t: (
                     f"actions of agents {ep.missing()} in episode {e} at step {t}"))
-                next_tick = t0 + (t + 1) * step_s
+                actions_in = time.monotonic()
+                if t == 0:  # warm-up: the step clock starts from the first actions
+                    t0 = actions_in - DEADLINE * step_s
+                next_tick = t0 + (t + 1) * step_s  # against the episode's clock, not chained
                 await asyncio.sleep(max(0.0, next_tick - time.monotonic()))
+                if t > 0:
+                    over, late_ms = step_overran(next_tick, actions_in, time.monotonic(),
+                                                 slack_ms(spec.step_ms))
+                    timing["overrun_steps"] += over
+                    timing["max_lateness_ms"] = max(timing["max_lateness_ms"], late_ms)
             else:
                 await self.rt.wait(fut, self.timeout, lambda e=e, ep=ep, t=t: (
                     f"actions of agents {ep.missing()} in episode {e} at step {t}: is the "
@@ -317,7 +331,12 @@ class Environment:
         load = await self.rt.wait(self.load_futs[e], self.timeout,
                                   f"the proxy's load report of episode {e}")
         self.rt.put(self.keys.ctl("end"), control(e, ep.t, ENVIRONMENT, BROADCAST, {}))
-        record = record_of(planned, ep.score(), load)
+        fidelity = None
+        if realtime:  # the proxy's own lateness comes with its load report
+            fidelity = EpisodeFidelity.from_body(load.get("fidelity")).merge(
+                EpisodeFidelity.from_body(self.timing.pop(e)))
+        self.timing.pop(e, None)
+        record = record_of(planned, ep.score(), load, fidelity)
         del self.inflight[e], self.act_futs[e], self.load_futs[e], self.digests[e]
         self.rt.put(self.keys.ctl("result"), control(e, ep.t, ENVIRONMENT, BROADCAST,
                                                       {"record": _jsonable(asdict(record))}))

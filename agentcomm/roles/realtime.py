@@ -25,12 +25,18 @@ import numpy as np
 
 from agentcomm.channel import rules
 from agentcomm.core import Inbox, PolicyInput
+from agentcomm.protocol.fidelity import (
+    DEADLINE,
+    LatenessMeter,
+    StepClock,
+    copy_late,
+    due_step,
+    slack_ms,
+)
 from agentcomm.protocol.lockstep import ENCODING_OF_BITS, EpisodeSpec, ProtocolError
 from agentcomm.tasks.policy import MessageAges
 from agentcomm.wire import Header, encode_data, serial_newer
 
-#: Fraction of the step period after its observation at which an agent acts.
-DEADLINE = 0.75
 _U16 = 1 << 16
 
 
@@ -54,6 +60,8 @@ class RealtimeReceiver:
         self.t = 0
         self.timers: list[asyncio.TimerHandle] = []
         self.step_s = spec.step_ms / 1000.0
+        self.clock = StepClock(self.step_s)  # deadlines against the step clock (fidelity)
+        self.meter = LatenessMeter(slack_ms(spec.step_ms))
 
     @property
     def done(self) -> bool:
@@ -61,7 +69,8 @@ class RealtimeReceiver:
 
     def on_obs(self, t: int, obs: np.ndarray) -> None:
         loop = asyncio.get_running_loop()
-        self.timers.append(loop.call_later(self.step_s * DEADLINE, self._act, t, obs))
+        due = self.clock.observe(t, loop.time()) + self.step_s * DEADLINE
+        self.timers.append(loop.call_at(due, self._act, t, obs, due))
         return None
 
     def on_data(self, header: Header, values: np.ndarray) -> None:
@@ -75,7 +84,8 @@ class RealtimeReceiver:
     def on_end(self, t: int, body: dict) -> None:
         return None  # no step barrier in realtime
 
-    def _act(self, t: int, obs: np.ndarray) -> None:
+    def _act(self, t: int, obs: np.ndarray, due: float) -> None:
+        late = self.meter.event(due, asyncio.get_running_loop().time())
         k, d = self.k, self.task.dim
         present = np.zeros((1, 1, k), bool)
         stamp = np.zeros((1, 1, k), np.int64)
@@ -93,7 +103,7 @@ class RealtimeReceiver:
         x = PolicyInput(obs[None, None], received, self.seeds, self.agents, t, age)
         action = self.policy.act(self.task, x)
         self.t = t + 1
-        self.publish(self.spec.episode, t, action[0, 0])
+        self.publish(self.spec.episode, t, action[0, 0], late)
 
     def close(self) -> None:
         for h in self.timers:
@@ -122,13 +132,19 @@ class RealtimeProxyEpisode:
         self.rx_seq = np.zeros(self.topo.n_links, dtype=np.int64)
         self.finished = False
         self.holds: list[float] = []
+        self.clock = StepClock(self.step_ms / 1000.0)  # releases against the step clock
+        self.meter = LatenessMeter()                    # lateness of releases (fidelity.py)
+        self.late_copies = 0
+        self.max_queue = 0
 
     @property
     def done(self) -> bool:
         return self.finished
 
     def load(self) -> dict[str, Any]:
-        return self.base.load()
+        return {**self.base.load(), "fidelity": {
+            "late_copies": self.late_copies, "max_lateness_ms": self.meter.max_lateness_ms,
+            "max_queue": self.max_queue}}
 
     def on_data(self, header: Header, values: np.ndarray) -> None:
         self.base.on_data(header, values)
@@ -160,6 +176,8 @@ class RealtimeProxyEpisode:
         b.t += 1
         self.t_now = t
         loop = asyncio.get_running_loop()
+        start = self.clock.observe(t, loop.time())
+        self.max_queue = max(self.max_queue, self.proxy.rt.queue_depth())
         # D5: at a non-refresh step each receiver is handed its remembered copy again.
         if self.period > 1:
             for li, msg in self.memory.items():
@@ -172,8 +190,9 @@ class RealtimeProxyEpisode:
             v = values.get((int(li), int(c)))
             if v is None:
                 continue
-            h = loop.call_later(hold, self._release, int(li), t, int(c),
-                                int(tx.kept[0, li, c]), int(tx.bits[0, li, c]), v)
+            h = loop.call_at(start + hold, self._release, int(li), t, int(c),
+                             int(tx.kept[0, li, c]), int(tx.bits[0, li, c]), v, start + hold,
+                             due_step(t, hold, self.step_ms / 1000.0))
             self.timers.add(h)
             self.holds.append(hold)
         if t + 1 >= self.n_steps:
@@ -182,12 +201,16 @@ class RealtimeProxyEpisode:
                            * self.step_ms / 1000.0
                            for s in range(self.n_steps)
                            for a in ch.arrival[0, :, s].reshape(-1) if a >= 0), default=0.0)
-            loop.call_later(longest + 0.01, self._finish)
+            loop.call_at(start + longest + 0.01, self._finish)
 
     def _release(self, li: int, send_step: int, c: int, kept: int, bits: int,
-                 values: np.ndarray) -> None:
+                 values: np.ndarray, due: float, step_due: int) -> None:
         if self.finished:
+            self.late_copies += 1  # due before the episode's end, released after it
             return
+        now = asyncio.get_running_loop().time()
+        self.meter.event(due, now)
+        self.late_copies += copy_late(now, self.clock, step_due)
         ch = self.channel
         now = max(self.t_now, send_step)
         if self.period > 1 and not rules.is_refresh(now, self.phase[li], self.period):

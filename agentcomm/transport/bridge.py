@@ -30,6 +30,7 @@ class Bridge:
         self._lock = threading.Lock()
         self.closed = False
         self.received = 0
+        self.last_batch = 0  # messages found waiting at the last wake-up (a queue depth)
 
     def callback(self, sample: zenoh.Sample) -> None:
         """The Zenoh callback (any thread)."""
@@ -49,6 +50,7 @@ class Bridge:
     def _drain(self) -> None:
         with self._lock:
             items, self._items = self._items, []
+        self.last_batch = len(items)
         for item in items:
             if self.closed:
                 return

@@ -82,6 +82,7 @@ class Runtime:
         self.bad_messages = 0
         self.frames = not os.environ.get("AGENTCOMM_NO_FRAMES")
         self._outbox: dict[str, list[bytes]] = {}
+        self.bridges: list[Bridge] = []
         self._flush_scheduled = False
         self._last_log = 0.0
         from agentcomm.protocol.hostile import RejectLedger
@@ -223,7 +224,12 @@ class Runtime:
         ``handler(key, message)``; the others are rejected."""
         bridge = Bridge(self.loop, self._checked(handler), on_error=self.fail)
         self._declared.append(bridge.subscribe(self.session, key))
+        self.bridges.append(bridge)
         return bridge
+
+    def queue_depth(self) -> int:
+        """The most Zenoh samples any subscription found waiting at its last wake-up."""
+        return max((b.last_batch for b in self.bridges), default=0)
 
     def subscribe_liveliness(self, key: str, handler: Callable[[str, bytes, bool], None]):
         bridge = Bridge(self.loop, handler, on_error=self.fail)
