@@ -593,14 +593,14 @@ class ActBatch:
 
 
 def action_message(episode: int, agent: int, t: int, action: np.ndarray,
-                   digest: str | None = None, late: bool = False) -> bytes:
-    """An agent's action; ``digest`` (issue 10) acknowledges the spec the agent runs;
-    ``late`` (realtime, issue 11) says it acted after its deadline."""
-    body: dict[str, Any] = {"t": t, "a": pack_array(action)}
+                   digest: str | None = None,
+                   timing: dict[str, int] | None = None) -> bytes:
+    """An agent's action; ``digest`` (issue 10) acknowledges the spec the agent runs; under
+    the realtime clock ``timing`` may say that it acted after its deadline (``late``) or that
+    copies reached it for another step than theirs (``mistimed``), protocol/fidelity.py."""
+    body: dict[str, Any] = {"t": t, "a": pack_array(action), **(timing or {})}
     if digest is not None:
         body["d"] = digest
-    if late:
-        body["late"] = 1
     return control(episode, t, agent, ENVIRONMENT, body)
 
 

@@ -227,8 +227,12 @@ class Environment:
                 self.rt.fail(Forgery(f"forgery: {why} (a start the environment did not "
                                      "send reached that agent)"))
                 return
-            if body.get("late") and header.episode in self.timing:  # acted after its deadline
-                self.timing[header.episode]["late_actions"] += 1
+            timing = self.timing.get(header.episode)
+            if timing is not None:  # realtime: the agent's own lateness (fidelity.py)
+                timing["late_actions"] += body.get("late") == 1
+                mistimed = body.get("mistimed")
+                if type(mistimed) is int and mistimed > 0:
+                    timing["late_copies"] += mistimed
             if ep.on_action(agent, t, unpack_array(body["a"])):
                 fut = self.act_futs.get(header.episode)
                 if fut is not None and not fut.done():
@@ -297,9 +301,13 @@ class Environment:
                     control(e, 0, ENVIRONMENT, BROADCAST, spec.to_body()))
         realtime = spec.clock == "realtime"
         step_s = spec.step_ms / 1000.0
+        if realtime:  # a step period for every role to build the episode before it runs
+            await asyncio.sleep(step_s)
         t0 = time.monotonic()
-        timing = self.timing[e] = {"overrun_steps": 0, "late_actions": 0,
-                                   "max_lateness_ms": 0.0}
+        timing = {"overrun_steps": 0, "late_actions": 0, "late_copies": 0,
+                  "max_lateness_ms": 0.0}
+        if realtime:
+            self.timing[e] = timing
         while not ep.done:
             self.proxy_restart.check()
             fut = self.act_futs[e] = loop.create_future()

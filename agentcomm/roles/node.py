@@ -245,9 +245,9 @@ class Node:
         elif sender is not None and t + 1 >= sender.task.n_steps:
             self._forget(ep)
 
-    def _publish_action(self, ep: int, t: int, action, late: bool = False) -> None:
+    def _publish_action(self, ep: int, t: int, action, timing: dict | None = None) -> None:
         self.rt.put(self.act_key, action_message(ep, self.node, t, action,
-                                                 self.digests.get(ep), late))
+                                                 self.digests.get(ep), timing))
         r = self.receivers.get(ep)
         if r is not None and r.done:
             self._forget(ep)

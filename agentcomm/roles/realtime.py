@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from agentcomm.channel import rules
+from agentcomm.channel import Channel, rules
 from agentcomm.core import Inbox, PolicyInput
 from agentcomm.protocol.fidelity import (
     DEADLINE,
@@ -62,6 +62,17 @@ class RealtimeReceiver:
         self.step_s = spec.step_ms / 1000.0
         self.clock = StepClock(self.step_s)  # deadlines against the step clock (fidelity)
         self.meter = LatenessMeter(slack_ms(spec.step_ms))
+        # Each copy's due step, from the channel's delay draws (the seed's, as the proxy's):
+        # a copy that reaches this agent for another step than its due one was mistimed by
+        # the host.  Stale memory republishes old copies by design: not checked there.
+        s = spec.channel_settings
+        self.mistimed = 0
+        self.delay = None
+        if s.stale_steps == 0:
+            ch = Channel([s], self.seeds, topo, task.n_steps, self.method.copies, task.dim)
+            self.delay = ch.delay[0]
+            self.latency_s, self.latency_steps = s.latency_ms / 1000.0, s.latency_steps
+            self.link_of = {int(topo.links[li][0]): int(li) for li in self.slots if li >= 0}
 
     @property
     def done(self) -> bool:
@@ -77,6 +88,11 @@ class RealtimeReceiver:
         j = self.slot_of.get(header.sender)
         if j is None:
             raise ProtocolError(f"agent {self.agent}: DATA from {header.sender}")
+        if self.delay is not None and header.stamp < self.delay.shape[1] \
+                and header.copy < self.delay.shape[2]:
+            extra = int(self.delay[self.link_of[header.sender], header.stamp, header.copy])
+            hold = self.latency_s + (extra - self.latency_steps) * self.step_s
+            self.mistimed += due_step(header.stamp, hold, self.step_s) != self.t
         old = self.newest.get(j)
         if old is None or serial_newer(header.stamp, old[0].stamp):
             self.newest[j] = (header, values)
@@ -103,7 +119,10 @@ class RealtimeReceiver:
         x = PolicyInput(obs[None, None], received, self.seeds, self.agents, t, age)
         action = self.policy.act(self.task, x)
         self.t = t + 1
-        self.publish(self.spec.episode, t, action[0, 0], late)
+        timing = {"late": 1} if late else {}
+        if self.mistimed:
+            timing["mistimed"], self.mistimed = self.mistimed, 0
+        self.publish(self.spec.episode, t, action[0, 0], timing)
 
     def close(self) -> None:
         for h in self.timers:

@@ -1,0 +1,37 @@
+"""Realtime conformance (issue 11): with timing the realtime clock can hold exactly (latency
+and async in whole steps, a generous --step-ms), ``--clock realtime`` gives the lockstep
+results episode for episode; an episode may differ only if the fidelity monitor flagged it
+(the host, not the channel, changed it), which a loaded host may cause."""
+
+from __future__ import annotations
+
+import pytest
+from net_helpers import agentcomm_up
+
+from agentcomm.bench.conditions import BenchSettings
+from agentcomm.bench.sweep import run_bench
+from agentcomm.settings import ChannelSettings
+
+pytestmark = [pytest.mark.net]
+
+COLUMNS = ("condition", "episode", "seed", "performance", "messages_per_step",
+           "payload_bits_per_step", "wire_bytes_per_step", "sent_fraction")
+
+
+def test_realtime_equals_lockstep_or_is_flagged(no_orphans) -> None:
+    args = ("--task", "nav", "--method", "full", "--latency-ms", "200", "--async-steps", "1",
+            "--step-ms", "100", "--episodes", "3", "--concurrency", "6")
+    _, doc, _ = agentcomm_up(*args, "--clock", "realtime", "--no-record")
+    ref = run_bench(BenchSettings(tasks=("nav",), methods=("full",), episodes=3,
+                                  channel=ChannelSettings(latency_ms=200.0, async_steps=1,
+                                                          step_ms=100.0)))
+    assert len(doc["episodes"]) == len(ref.episodes) == 6
+    differing, flagged = [], []
+    for i, (rt, ls) in enumerate(zip(doc["episodes"], ref.episodes, strict=True)):
+        if rt["timing_flagged"]:
+            flagged.append(i)
+        if any(rt[k] != getattr(ls, k) for k in COLUMNS):
+            differing.append(i)
+    print(f"realtime vs lockstep: differing {differing}, flagged {flagged}")
+    assert set(differing) <= set(flagged), (differing, flagged)
+    assert doc["fidelity_ok"] == (not flagged)
