@@ -90,6 +90,12 @@ def info(path: File, as_json: Json = False) -> None:
     head.add_row("End", str(doc["end"]))
     head.add_row("Messages", f"{doc['messages']:,} in {doc['chunks']} chunks")
     head.add_row("Episodes", f"{len(doc['episodes'])} in {len(doc['conditions'])} conditions")
+    fid = doc["fidelity"]
+    if fid["episodes"]:  # a realtime run: was the emulator on time? (issue 11)
+        head.add_row("Timing", "ok" if not fid["flagged"] else
+                     f"[yellow]{fid['flagged']} of {fid['episodes']} episodes flagged[/] "
+                     f"({fid['late_copies']} late copies)" + f", max lateness "
+                     f"{fid['max_lateness_ms']:.1f} ms")
     out.print(head)
 
     t = Table(title="conditions (settings)")

@@ -88,8 +88,29 @@ def episodes_table(rec: Recording) -> list[dict[str, Any]]:
             "condition": _condition(st), "steps": steps,
             "finished": ep.end is not None and bool((ep.end or {}).get("scores")),
             "scores": (ep.end or {}).get("scores", {}), "load": (ep.end or {}).get("load", {}),
+            "timing": _timing(ep.end),
             "start": _iso(ep.first_ns), "end": _iso(ep.last_ns)})
     return rows
+
+
+TIMING_KEYS = ("late_copies", "late_actions", "overrun_steps", "max_lateness_ms",
+               "timing_flagged")
+
+
+def _timing(end: dict[str, Any] | None) -> dict[str, Any]:
+    """A realtime episode's timing fidelity (issue 11), from its recorded result row."""
+    result = (end or {}).get("result") or {}
+    return {k: result[k] for k in TIMING_KEYS if k in result}
+
+
+def fidelity(episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    """How many recorded episodes the timing monitor flagged (realtime runs)."""
+    timed = [e["timing"] for e in episodes if e["timing"]]
+    return {"episodes": len(timed),
+            "flagged": sum(bool(t.get("timing_flagged")) for t in timed),
+            "late_copies": sum(int(t.get("late_copies", 0)) for t in timed),
+            "max_lateness_ms": max((float(t.get("max_lateness_ms", 0.0)) for t in timed),
+                                   default=0.0)}
 
 
 def summary(rec: Recording) -> dict[str, Any]:
@@ -109,5 +130,6 @@ def summary(rec: Recording) -> dict[str, Any]:
                        for (t, m, c), n in conditions.items()],
         "channels": dict(sorted(rec.topic_counts.items())),
         "links": link_stats(rec),
-        "episodes": episodes_table(rec),
+        "episodes": (eps := episodes_table(rec)),
+        "fidelity": fidelity(eps),
     }

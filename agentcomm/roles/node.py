@@ -62,6 +62,8 @@ class Node:
         self.early: dict[int, list[tuple[str, bytes]]] = {}
         self.guards: dict[int, SequenceGuard] = {}  # per-link seq of deliveries (lockstep)
         self.finished: set[int] = set()  # episodes done here: a replayed start is refused
+        self.realtime_done: set[int] = set()  # of those, realtime ones (late copies expected)
+        self.after_end = 0  # copies of a realtime episode that came after its end here
         self.sender_t: dict[int, int] = {}  # next step a sender sends, per episode
         self.n_early = 0
         self.claims = rt.config.claims
@@ -153,8 +155,11 @@ class Node:
         self._forget(episode)
 
     def _forget(self, ep: int) -> None:
-        if self.specs.pop(ep, None) is not None:
+        spec = self.specs.pop(ep, None)
+        if spec is not None:
             self.finished.add(ep)
+            if spec.clock == "realtime":
+                self.realtime_done.add(ep)
         self.senders.pop(ep, None)
         r = self.receivers.pop(ep, None)
         if r is not None and hasattr(r, "close"):
@@ -173,6 +178,12 @@ class Node:
             return
         ep = header.episode
         if ep not in self.specs:
+            if ep in self.realtime_done and header.kind is Kind.DATA and "/rx/" in key \
+                    and header.receiver == self.node:
+                # A held copy released after this agent's last step (its delay reaches past
+                # the episode, or the host made it late): late, not a replay (issue 11).
+                self.after_end += 1
+                return
             if ep in self.finished:
                 self.rt.reject(f"{key}: message of episode {ep}, which is over (replayed)")
                 return
@@ -279,6 +290,9 @@ async def run(config: RoleConfig, node: int) -> int:
             if os.environ.get("AGENTCOMM_DEBUG"):  # `up --debug`: the traceback, after the line
                 log(config.label, "".join(traceback.format_exception(rt.error)).rstrip())
             return 1
+        if n.after_end:
+            log(config.label, f"{n.after_end} copies arrived after their realtime episode "
+                              "had ended here (counted late, not rejected)")
         if getattr(rt, "interrupted", None):  # a signal, not the run's end: say so
             log(config.label, f"stopped by {rt.interrupted}")
             return 128 + signal.Signals[rt.interrupted].value

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from agentcomm.channel import Channel, rules
+from agentcomm.channel.core import Delivery
 from agentcomm.core import Inbox, PolicyInput
 from agentcomm.protocol.fidelity import (
     DEADLINE,
@@ -227,12 +228,13 @@ class RealtimeProxyEpisode:
         if self.finished:
             self.late_copies += 1  # due before the episode's end, released after it
             return
-        now = asyncio.get_running_loop().time()
-        self.meter.event(due, now)
-        self.late_copies += copy_late(now, self.clock, step_due)
+        at = asyncio.get_running_loop().time()
+        self.meter.event(due, at)
+        self.late_copies += copy_late(at, self.clock, step_due)
         ch = self.channel
         now = max(self.t_now, send_step)
         if self.period > 1 and not rules.is_refresh(now, self.phase[li], self.period):
+            self._observe(li, now, send_step, c, kept, None)
             return  # stale memory: arrivals between refreshes are discarded
         content = np.zeros((1, self.topo.n_links, ch.dim), np.float32)
         content[0, li, :kept] = values[:kept]
@@ -251,7 +253,32 @@ class RealtimeProxyEpisode:
         self.rx_seq[li] += 1
         if self.period > 1:
             self.memory[li] = msg
+        self._observe(li, now, send_step, c, kept, content)
         self._publish(li, msg)
+
+    def _observe(self, li: int, step: int, send_step: int, c: int, kept: int,
+                 content: np.ndarray | None) -> None:
+        """The recorder's view of one release (``on_deliver`` with this link alone): handed,
+        or (``content`` None) discarded by stale memory; so that ``agentcomm info`` counts
+        realtime deliveries, corruptions and discards as it does in lockstep."""
+        n = self.topo.n_links
+        one = np.zeros((1, n), bool)
+        one[0, li] = True
+        ints = np.zeros((1, n), np.int64)
+        handed = content is not None
+
+        def at(v: int) -> np.ndarray:
+            a = ints.copy()
+            a[0, li] = v
+            return a
+
+        d = Delivery(present=one if handed else ~np.ones_like(one),
+                     send_step=at(send_step if handed else -1), copy=at(c if handed else 0),
+                     stale=np.zeros_like(one), kept=at(kept if handed else 0), arrived=at(1),
+                     discarded=at(0 if handed else 1),
+                     content=content if handed else np.zeros((1, n, self.channel.dim),
+                                                             np.float32))
+        self.proxy.observer.on_deliver(self.spec.episode, step, d, self.topo)
 
     def _publish(self, li: int, msg: bytes) -> None:
         r = self.topo.links[li][1]
