@@ -9,6 +9,11 @@ proxy, the environment).
 
     python benchmarks/load_agents.py                       # 16, 32, 64 agents; NAV and CP
     python benchmarks/load_agents.py --agents 16 --task cp --episodes 1 --json
+    python benchmarks/load_agents.py --agents 4 8 16 --clock realtime   # keeps real time?
+
+Under ``--clock realtime`` (40 ms steps unless ``--step-ms``) each row also says whether the
+timing monitor found the run on time (``fidelity_ok``, agentcomm/protocol/fidelity.py) and
+how many episodes it flagged; the largest team with ``fidelity_ok`` keeps real time.
 
 Not a test: figures depend on the machine (2 cores shared here).  Runs only on loopback.
 """
@@ -150,6 +155,8 @@ def main() -> None:
     ap.add_argument("--concurrency", type=int, default=1)
     ap.add_argument("--timeout", type=float, default=900)
     ap.add_argument("--json", action="store_true", help="one JSON line per run")
+    ap.add_argument("--clock", default="lockstep", choices=["lockstep", "realtime"])
+    ap.add_argument("--step-ms", type=float, default=40.0)
     ap.add_argument("--no-shm", action="store_true",
                     help="Zenoh shared memory off in every role (a --zenoh-config file)")
     a = ap.parse_args()
@@ -161,7 +168,8 @@ def main() -> None:
             t = make_task(task, n_agents=n)
             doc, err, wall, mem = run_up(
                 ["--task", task, "--method", "full", "--agents", str(n), "--episodes",
-                 str(a.episodes), "--concurrency", str(a.concurrency), "--timeout", "120"],
+                 str(a.episodes), "--concurrency", str(a.concurrency), "--timeout", "120",
+                 "--clock", a.clock, "--step-ms", str(a.step_ms)],
                 a.timeout)
             row = {"task": task, "agents": n, "episodes": a.episodes,
                    "steps": t.n_steps * a.episodes, "wall_s": round(wall, 2),
@@ -176,7 +184,11 @@ def main() -> None:
                            ms_per_step=round(1000 * run_s / row["steps"], 1) if run_s else None,
                            messages=int(msgs),
                            messages_per_s=int(msgs / run_s) if run_s else None,
-                           equal_in_process=doc["episodes"] == reference(task, n, a.episodes))
+                           equal_in_process=None if a.clock == "realtime" else
+                           doc["episodes"] == reference(task, n, a.episodes),
+                           fidelity_ok=doc.get("fidelity_ok"),
+                           flagged=doc.get("fidelity", {}).get("flagged_episodes"),
+                           max_lateness_ms=doc.get("fidelity", {}).get("max_lateness_ms"))
             else:
                 row["error"] = err.strip().splitlines()[-3:]
             rows.append(row)
@@ -189,6 +201,9 @@ def main() -> None:
                       f"{row.get('messages_per_s') or 0:8,} msg/s, peak RSS "
                       f"{row['peak_rss_mib']:8.1f} MiB {row['peak_rss_mib_by_role']}, "
                       f"equal {row.get('equal_in_process')}"
+                      + (f", fidelity_ok {row.get('fidelity_ok')} ({row.get('flagged')} "
+                         f"flagged, max lateness {row.get('max_lateness_ms') or 0:.0f} ms)"
+                         if a.clock == "realtime" else "")
                       + (f"  ERROR {row['error']}" if not row["ok"] else ""), flush=True)
 
 

@@ -70,6 +70,14 @@ s.close()
 """
 
 
+#: Runs ``python -m channel_proxy`` from another checkout (``--baseline DIR``), for before /
+#: after figures with the same driver: the editable install's import hook is removed first.
+BASELINE_BOOT = (
+    "import runpy, sys; sys.meta_path[:] = [f for f in sys.meta_path if 'editable' not in "
+    "repr(f)]; sys.path.insert(0, sys.argv.pop(1)); sys.argv[0] = 'channel_proxy'; "
+    "runpy.run_module('channel_proxy', run_name='__main__', alter_sys=True)")
+
+
 def raw_zenoh(connect: str, size: int, n: int) -> float:
     """Messages/s from a zenoh-python publisher process to a subscriber here, via the router."""
     session = open_session(Endpoints(mode="client", connect=(connect,)))
@@ -177,7 +185,9 @@ def drive(args: argparse.Namespace) -> dict:
     if args.profile:
         os.makedirs(args.profile, exist_ok=True)
         env["AGENTCOMM_PROFILE"] = os.path.abspath(args.profile)
-    proc = subprocess.Popen([sys.executable, "-m", "channel_proxy", "--run", run,
+    entry = (["-c", BASELINE_BOOT, os.path.abspath(args.baseline)] if args.baseline
+             else ["-m", "channel_proxy"])
+    proc = subprocess.Popen([sys.executable, *entry, "--run", run,
                              "--connect", connect, "--loss", str(args.loss), *record,
                              "--parent-pid", str(os.getpid())],
                             env=env, stderr=subprocess.PIPE, text=True)
@@ -263,10 +273,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--no-record", action="store_true")
     ap.add_argument("--raw-messages", type=int, default=100_000)
     ap.add_argument("--profile", help="directory for the proxy's cProfile dump")
+    ap.add_argument("--baseline", metavar="DIR",
+                    help="run the proxy from this checkout (e.g. `git archive` of main)")
     args = ap.parse_args(argv)
     r = drive(args)
     print(f"proxy ({r['task']}, {r['episodes']} episodes in flight x {r['steps']} steps, "
-          f"recording {'on' if r['record'] else 'off'}): {r['copies_in']} copies in, "
+          f"recording {'on' if r['record'] else 'off'}"
+          f"{', proxy from ' + args.baseline if args.baseline else ''}): "
+          f"{r['copies_in']} copies in, "
           f"{r['copies_out']} out in {r['loop_s']:.2f} s = {r['copies_per_s']:,.0f} copies/s")
     print(f"proxy CPU {r['proxy_cpu_s']:.2f} s (every thread, the 1 s of start-up waits "
           f"included): {r['cpu_us_per_copy']:.0f} us per copy, so at most "
