@@ -84,8 +84,9 @@ def main(argv: list[str] | None = None) -> None:
     lat = np.array(delays["latency"]) * 1000.0 - args.latency_ms
     for name, d in (("clean (transport + proxy)", clean),
                     (f"--latency-ms {args.latency_ms:g}, minus the setting", lat)):
-        print(f"{name:45} p50 {np.percentile(d, 50):+6.2f} ms  p99 {np.percentile(d, 99):+6.2f} "
-              f"ms  ({d.size} copies)")
+        print(f"{name:45} p50 {np.percentile(d, 50):+6.2f} ms  p90 {np.percentile(d, 90):+6.2f} "
+              f"ms  p99 {np.percentile(d, 99):+6.2f} ms  ({d.size} copies, "
+              f"{np.mean(d > 10.0):.1%} over +10 ms)")
     extra = lat - np.median(clean)
     print(f"{'added beyond emulated and clean transport':45} p50 {np.percentile(extra, 50):+6.2f}"
           f" ms  p99 {np.percentile(extra, 99):+6.2f} ms")

@@ -29,7 +29,7 @@ import numpy as np
 from agentcomm.bench.conditions import BenchSettings
 from agentcomm.bench.sweep import BenchResults, EpisodeRecord, summarize_records
 from agentcomm.protocol.codec import unpack_array
-from agentcomm.protocol.fidelity import DEADLINE, EpisodeFidelity, slack_ms, step_overran
+from agentcomm.protocol.fidelity import EpisodeFidelity, slack_ms, step_overran
 from agentcomm.protocol.lockstep import PROXY, EnvEpisode, ProtocolError, control
 from agentcomm.protocol.plan import merge_claims, needs_coordinator, plan_episodes, record_of
 from agentcomm.protocol.text import printable
@@ -319,15 +319,12 @@ class Environment:
                 await self.rt.wait(fut, step_s * 1.5 + self.timeout, lambda e=e, ep=ep, t=t: (
                     f"actions of agents {ep.missing()} in episode {e} at step {t}"))
                 actions_in = time.monotonic()
-                if t == 0:  # warm-up: the step clock starts from the first actions
-                    t0 = actions_in - DEADLINE * step_s
                 next_tick = t0 + (t + 1) * step_s  # against the episode's clock, not chained
                 await asyncio.sleep(max(0.0, next_tick - time.monotonic()))
-                if t > 0:
-                    over, late_ms = step_overran(next_tick, actions_in, time.monotonic(),
-                                                 slack_ms(spec.step_ms))
-                    timing["overrun_steps"] += over
-                    timing["max_lateness_ms"] = max(timing["max_lateness_ms"], late_ms)
+                over, late_ms = step_overran(next_tick, actions_in, time.monotonic(),
+                                             slack_ms(spec.step_ms))
+                timing["overrun_steps"] += over
+                timing["max_lateness_ms"] = max(timing["max_lateness_ms"], late_ms)
             else:
                 await self.rt.wait(fut, self.timeout, lambda e=e, ep=ep, t=t: (
                     f"actions of agents {ep.missing()} in episode {e} at step {t}: is the "
