@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> None:
         cpu_total = sum(per_task * make_task(t).n_steps * cost.get(t, mean) for t in ALL_TASKS)
         print(f"published sweep: {cpu_total / 1000 / 60:.1f} CPU minutes; on 2 idle cores "
               f"about {cpu_total / 1000 / 60 / 2:.1f} min if the roles keep both cores busy "
-              "(goal: 15 min)")
+              "(goal: 10 min, issue 11)")
     best = {}
     for r in rows:
         best[r["task"]] = max(best.get(r["task"], 0.0), r["steps_per_s"])
@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> None:
         total = sweep_steps()
         print(f"\npublished sweep: {total:,} episode-steps; at the slowest task's best rate "
               f"({rate:,.0f} steps/s) it would take {total / rate / 60:,.1f} min through the "
-              "processes (goal: 15 min)")
+              "processes (goal: 10 min, issue 11)")
 
 
 if __name__ == "__main__":
