@@ -171,6 +171,11 @@ def _obs_times(ep: Episode, n_steps: int, step_ms: float) -> list[int]:
     out = []
     for s in range(n_steps):
         t = ep.truth_ns.get(s - 1) if s > 0 else None
+        if s == 0 and ep.truth_ns.get(0) is not None:
+            # The environment ticks every step period from step 0's observations, which go
+            # out a step period after the start (issue 11's warm-up): one period before the
+            # truth of step 0.
+            t = ep.truth_ns[0] - step_ns
         out.append(t if t is not None else base + s * step_ns)
     return out
 
