@@ -109,7 +109,7 @@ def test_lockstep_protocol_equals_in_process_under_contention(mac, task):
         ref = run_batch(make_task(task), make_method(method), [ch] * 2, seeds)
         for j, seed in enumerate(seeds):
             spec = EpisodeSpec(episode=j, seed=seed, task=task, n_agents=4, method=method,
-                               settings=ch.to_dict())
+                               settings=ch)
             scores, load = run_episode_in_memory(spec)
             assert scores["performance"] == ref.scores["performance"][j]
             assert load["messages"] / load["n_steps"] == ref.messages_per_step[j]

@@ -22,25 +22,38 @@ Timers come from a :class:`~agentcomm.protocol.clock.Timers`: asyncio's loop in 
 where realtime and lockstep give identical deliveries (tests/test_protocol_realtime.py).
 Receivers are not told which copies are stale repeats in this mode (the stock methods do not
 use that flag).
+
+Timing fidelity (issue 11, agentcomm.protocol.fidelity): both sides keep a step clock; the
+proxy's releases and finish and the agents' deadlines are set against it (``call_at``), never
+chained, and each measures its own lateness: the proxy counts late copies (released after the
+deadline of the step they land in, or after the episode ended) and its queue depth, an agent
+its late actions and the copies that reached it in another step than the one they land in
+(computed from the channel's delay draws of the seed).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-from agentcomm.channel import Transmission
+from agentcomm.channel import Channel, Transmission
+from agentcomm.channel.core import Delivery, Handed
+from agentcomm.channel.queue import uses_queue
 from agentcomm.core import Inbox, PolicyInput, Topology
 from agentcomm.protocol.clock import TimerHandle, Timers
+from agentcomm.protocol.fidelity import (
+    DEADLINE,
+    LatenessMeter,
+    StepClock,
+    copy_late,
+    due_step,
+    slack_ms,
+)
 from agentcomm.protocol.lockstep import EpisodeSpec, ProtocolError, ProxyEpisode
 from agentcomm.tasks.policy import MessageAges
 from agentcomm.wire import Header, RejectKind, serial_newer
-
-#: Fraction of the step period after its observation at which an agent acts.
-DEADLINE = 0.75
 
 #: ``send(receiver, message)``: hand a wire message to a receiver (``rx/<receiver>``).
 Send = Callable[[int, bytes], None]
@@ -50,15 +63,20 @@ class RealtimeChannel:
     """The channel of one episode under the realtime clock, on ``timers``.
 
     ``send`` hands a DATA message to a receiver; ``on_transmit(t, tx, topology)`` sees each
-    step's decisions (the recorder); ``on_finish()`` is called once the last held copy is out.
+    step's decisions (the recorder); ``on_finish()`` is called once the last held copy is out;
+    ``on_deliver(t, delivery, topology)`` sees each release as a one-link delivery (the
+    recorder's counts); ``queue_depth()`` is the messages waiting in the process (fidelity).
     """
 
     def __init__(self, spec: EpisodeSpec, timers: Timers, send: Send,
                  on_transmit: Callable[[int, Transmission, Topology], None],
-                 on_finish: Callable[[], None]) -> None:
+                 on_finish: Callable[[], None],
+                 on_deliver: Callable[[int, Delivery, Topology], None] | None = None,
+                 queue_depth: Callable[[], int] | None = None) -> None:
         self.base = ProxyEpisode(spec)   # copy collection, the channel, the load
         self.spec, self.timers, self.send = spec, timers, send
         self.on_transmit, self.on_finish = on_transmit, on_finish
+        self.on_deliver, self.queue_depth = on_deliver, queue_depth
         self.topo, self.n_steps, self.receivers = self.base.topo, self.base.n_steps, \
             self.base.receivers
         self.channel = self.base.channel
@@ -72,6 +90,10 @@ class RealtimeChannel:
         self.timers_set: set[TimerHandle] = set()
         self.finished = False
         self.holds: list[float] = []        # every hold, in s (benchmarks read them)
+        self.clock = StepClock(self.step_s)  # releases against the step clock (fidelity)
+        self.meter = LatenessMeter()          # lateness of releases
+        self.late_copies = 0
+        self.max_queue = 0
 
     @property
     def done(self) -> bool:
@@ -82,7 +104,10 @@ class RealtimeChannel:
         return self.base.t
 
     def load(self) -> dict[str, Any]:
-        return self.base.load()
+        """The episode's load, with the proxy's timing (``fidelity``, protocol/fidelity.py)."""
+        return {**self.base.load(), "fidelity": {
+            "late_copies": self.late_copies, "max_lateness_ms": self.meter.max_lateness_ms,
+            "max_queue": self.max_queue}}
 
     def hold(self, send_step: int, arrival: int) -> float:
         """Seconds a copy sent at ``send_step`` and due at step ``arrival`` is held."""
@@ -91,8 +116,7 @@ class RealtimeChannel:
     def landing_step(self, send_step: int, hold: float) -> int:
         """The step whose action uses a copy sent at ``send_step`` and held ``hold`` s, when
         its timer is on time: the first whose deadline comes after its release."""
-        late = (hold - DEADLINE * self.step_s) / self.step_s
-        return send_step + max(0, math.ceil(late - 1e-9))
+        return due_step(send_step, hold, self.step_s)
 
     def step_now(self) -> int:
         """The step whose action will use a copy released now (see the module docstring)."""
@@ -110,6 +134,9 @@ class RealtimeChannel:
         t, tx, values = self.base.transmit_step()
         self.on_transmit(t, tx, self.topo)
         self.t_now, self.t_now_at = t, self.timers.now()
+        start = self.clock.observe(t, self.t_now_at)
+        if self.queue_depth is not None:
+            self.max_queue = max(self.max_queue, self.queue_depth())
         # Every instance the network carries: the copy, and its duplicate where the channel
         # made one (channel/delay.py: its own loss and delay).
         for arrival in (a[:, t] for a in self._arrivals()):
@@ -118,9 +145,10 @@ class RealtimeChannel:
                 if v is None:
                     continue
                 hold = self.hold(t, int(arrival[li, c]))
-                self.landing.setdefault(self.landing_step(t, hold), set()).add(int(li))
-                self.timers_set.add(self.timers.call_later(hold, self._release, int(li), t,
-                                                           int(c), v))
+                lands = self.landing_step(t, hold)
+                self.landing.setdefault(lands, set()).add(int(li))
+                self.timers_set.add(self.timers.call_at(start + hold, self._release, int(li),
+                                                        t, int(c), v, start + hold, lands))
                 self.holds.append(hold)
         for h in self.channel.stale_repeats(0, t, self.landing.pop(t, set())):
             self._send(h.link, h.send_step, h.copy, h.content)
@@ -129,17 +157,26 @@ class RealtimeChannel:
             holds = [self.hold(s, int(a)) for arrivals in self._arrivals()
                      for s in range(self.n_steps) for a in arrivals[:, s].reshape(-1) if a >= 0]
             longest = max(holds, default=0.0)
-            self.timers_set.add(self.timers.call_later(longest + 0.01, self._finish))
+            self.timers_set.add(self.timers.call_at(start + longest + 0.01, self._finish))
 
     def _arrivals(self) -> list[np.ndarray]:
         """(L, T, C) delivery steps of every instance: copies, and duplicates if any."""
         ch = self.channel
         return [ch.arrival[0]] + ([ch.dup_arrival[0]] if ch.dup_arrival is not None else [])
 
-    def _release(self, li: int, send_step: int, c: int, values: np.ndarray) -> None:
+    def _release(self, li: int, send_step: int, c: int, values: np.ndarray, due: float,
+                 lands: int) -> None:
         if self.finished:
+            self.late_copies += 1  # due before the episode's end, released after it
             return
-        handed = self.channel.release(0, li, self.step_now(), send_step, c, values)
+        at = self.timers.now()
+        self.meter.event(due, at)
+        self.late_copies += copy_late(at, self.clock, lands)
+        now = self.step_now()
+        handed = self.channel.release(0, li, now, send_step, c, values)
+        if self.on_deliver is not None:
+            self.on_deliver(now, one_link_delivery(self.topo.n_links, self.channel.dim, li,
+                                                   handed), self.topo)
         if handed is not None:
             self._send(li, send_step, c, handed.content)
 
@@ -157,11 +194,35 @@ class RealtimeChannel:
             h.cancel()
 
 
+def one_link_delivery(n_links: int, dim: int, li: int, handed: Handed | None) -> Delivery:
+    """The recorder's view of one release (a :class:`Delivery` of link ``li`` alone): the copy
+    handed, or (``handed`` None) discarded (stale memory, or superseded); so that
+    ``agentcomm info`` counts realtime deliveries, corruptions and discards as in lockstep."""
+    one = np.zeros((1, n_links), bool)
+    ints = np.zeros((1, n_links), np.int64)
+    content = np.zeros((1, n_links, dim), np.float32)
+
+    def at(v: int, base: int = 0) -> np.ndarray:
+        a = np.full((1, n_links), base, np.int64)
+        a[0, li] = v
+        return a
+
+    if handed is None:
+        return Delivery(present=one, send_step=at(-1, -1), copy=ints, stale=one, kept=ints,
+                        arrived=at(1), discarded=at(1), content=content)
+    present = one.copy()
+    present[0, li] = True
+    content[0, li, :handed.kept] = handed.content
+    return Delivery(present=present, send_step=at(handed.send_step, -1), copy=at(handed.copy),
+                    stale=one, kept=at(handed.kept), arrived=at(1), discarded=ints,
+                    content=content)
+
+
 class RealtimeReceiver:
     """An agent under the realtime clock: acts at its deadline with what has arrived."""
 
     def __init__(self, spec: EpisodeSpec, agent: int, timers: Timers,
-                 publish: Callable[[int, int, np.ndarray], None]) -> None:
+                 publish: Callable[[int, int, np.ndarray, dict[str, int]], None]) -> None:
         self.spec, self.agent, self.timers, self.publish = spec, agent, timers, publish
         self.task = task = spec.task_obj()
         self.method = spec.method_obj()
@@ -178,13 +239,28 @@ class RealtimeReceiver:
         self.t = 0
         self.timers_set: list[TimerHandle] = []
         self.step_s = spec.step_ms / 1000.0
+        self.clock = StepClock(self.step_s)  # deadlines against the step clock (fidelity)
+        self.meter = LatenessMeter(slack_ms(spec.step_ms))
+        self.mistimed = 0
+        # Each copy's landing step, from the channel's delay draws (the seed's, as the
+        # proxy's): a copy that reaches this agent for another step was mistimed by the host.
+        # Not checked where the delay is not the draws' alone: stale memory republishes old
+        # copies, duplicates have their own delay, a queue adds its backlog.
+        s = spec.channel_settings
+        self.delay: np.ndarray | None = None
+        if s.stale_steps == 0 and s.duplicate == 0 and not uses_queue(s):
+            ch = Channel([s], self.seeds, topo, task.n_steps, self.method.copies, task.dim)
+            self.delay = ch.delay[0]
+            self.latency_s, self.latency_steps = s.latency_ms / 1000.0, s.latency_steps
+            self.link_of = {int(topo.links[li][0]): int(li) for li in self.slots if li >= 0}
 
     @property
     def done(self) -> bool:
         return self.t >= self.task.n_steps
 
     def on_obs(self, t: int, obs: np.ndarray) -> None:
-        self.timers_set.append(self.timers.call_later(self.step_s * DEADLINE, self._act, t, obs))
+        due = self.clock.observe(t, self.timers.now()) + self.step_s * DEADLINE
+        self.timers_set.append(self.timers.call_at(due, self._act, t, obs, due))
         return None
 
     def on_data(self, header: Header, values: np.ndarray) -> None:
@@ -192,6 +268,11 @@ class RealtimeReceiver:
         if j is None:
             raise ProtocolError(f"agent {self.agent}: DATA from {header.sender}",
                                 RejectKind.SPOOFED_SENDER)
+        if self.delay is not None and header.stamp < self.delay.shape[1] \
+                and header.copy < self.delay.shape[2]:
+            extra = int(self.delay[self.link_of[header.sender], header.stamp, header.copy])
+            hold = self.latency_s + (extra - self.latency_steps) * self.step_s
+            self.mistimed += due_step(header.stamp, hold, self.step_s) != self.t
         old = self.newest.get(j)
         # The newest stamp, then the lowest copy index (the channel's own order, SPEC §3).
         if old is None or serial_newer(header.stamp, old[0].stamp) or (
@@ -216,18 +297,22 @@ class RealtimeReceiver:
         self.newest = {}
         return Inbox(present, stamp, np.zeros_like(present), n, content)
 
-    def _act(self, t: int, obs: np.ndarray) -> None:
+    def _act(self, t: int, obs: np.ndarray, due: float) -> None:
+        late = self.meter.event(due, self.timers.now())
         inbox = self.inbox()
         received = self.method.decode(self.state, inbox, t)
         age = self.ages.update(inbox, t) if self.ages is not None else None
         x = PolicyInput(obs[None, None], received, self.seeds, self.agents, t, age)
         action = self.policy.act(self.task, x)
         self.t = t + 1
-        self.publish(self.spec.episode, t, action[0, 0])
+        timing = {"late": 1} if late else {}
+        if self.mistimed:
+            timing["mistimed"], self.mistimed = self.mistimed, 0
+        self.publish(self.spec.episode, t, action[0, 0], timing)
 
     def close(self) -> None:
         for h in self.timers_set:
             h.cancel()
 
 
-__all__ = ["DEADLINE", "RealtimeChannel", "RealtimeReceiver"]
+__all__ = ["DEADLINE", "RealtimeChannel", "RealtimeReceiver", "one_link_delivery"]

@@ -18,9 +18,17 @@ import os
 from typing import Any
 
 from agentcomm.protocol.admission import PlanGate
+from agentcomm.protocol.batch import BatchMember, ProxyBatch, batch_key
 from agentcomm.protocol.hooks import NullObserver, ProxyObserver
 from agentcomm.protocol.hostile import SequenceGuard, reject_unstarted, rejection_report
-from agentcomm.protocol.lockstep import PROXY, EpisodeSpec, ProtocolError, ProxyEpisode, control
+from agentcomm.protocol.lockstep import (
+    PROXY,
+    EpisodeSpec,
+    ProtocolError,
+    ProxyEpisode,
+    StepResult,
+    control,
+)
 from agentcomm.protocol.realtime import RealtimeChannel
 from agentcomm.settings import ChannelSettings
 from agentcomm.transport.runtime import RoleConfig, Runtime, log
@@ -47,6 +55,8 @@ class Proxy:
         self.n_early = 0
         self.copies_in = 0
         self.copies_out = 0
+        self.starting: dict[int, EpisodeSpec] = {}  # lockstep starts of this loop iteration
+        self.batching = not os.environ.get("AGENTCOMM_NO_BATCH")  # one channel per episode
         claimed = rt.config.claims.get("channel")
         self.claimed = ChannelSettings.from_dict(claimed) if claimed else None
         self.gate = PlanGate()  # issue 10: starts only of the published plan
@@ -63,9 +73,10 @@ class Proxy:
             return
         if new_run:  # another run of an environment (--keep-roles): ids start again
             for ep in list(self.episodes.values()):
-                if hasattr(ep, "close"):
-                    ep.close()
+                if isinstance(ep, (RealtimeChannel, BatchMember)):
+                    ep.close()  # timers; a batch's other members go with the old run
             self.episodes.clear()
+            self.starting.clear()  # lockstep starts of the old run not opened yet
             self.guards.clear()
             self.finished.clear()
             # self.early stays: copies of the new run's first episodes can arrive before
@@ -104,23 +115,50 @@ class Proxy:
             self.rt.reject(f"{key}: duplicate start of episode {spec.episode} (replayed)",
                            RejectKind.REPLAY)
             return
-        if spec.clock != "realtime":
-            self.guards[spec.episode] = SequenceGuard()
-        if spec.clock == "realtime":
-            from agentcomm.roles.realtime import proxy_episode
-            self.episodes[spec.episode] = proxy_episode(spec, self)
-        else:
-            self.episodes[spec.episode] = ProxyEpisode(spec)
+        if spec.episode in self.starting:
+            self.rt.reject(f"{key}: duplicate start of episode {spec.episode} (replayed)",
+                           RejectKind.REPLAY)
+            return
         self.digests[spec.episode] = spec.digest
         self.acks[spec.episode] = {}
         self.observer.on_episode_spec(spec.episode, spec.to_body())
         self.observer.on_episode_start(spec.episode, spec.seed, spec.settings.to_dict())
-        for k, p in self.early.pop(spec.episode, []):
+        if spec.clock == "realtime":
+            from agentcomm.roles.realtime import proxy_episode
+            self._open(spec.episode, proxy_episode(spec, self))
+            return
+        # Lockstep: the episodes started within this event-loop iteration share one channel
+        # (agentcomm/protocol/batch.py); their copies wait in `early` until it exists.
+        self.guards[spec.episode] = SequenceGuard()
+        if not self.starting:
+            self.rt.loop.call_soon(self._open_batches)
+        self.starting[spec.episode] = spec
+
+    def _open_batches(self) -> None:
+        starting, self.starting = self.starting, {}
+        groups: dict[tuple, list[EpisodeSpec]] = {}
+        for spec in starting.values():
+            groups.setdefault(batch_key(spec), []).append(spec)
+        for specs in groups.values():
+            if self.batching:
+                members: list[Any] = ProxyBatch(specs).members
+            else:
+                members = [ProxyEpisode(s) for s in specs]
+            for m in members:
+                self._open(m.spec.episode, m)
+
+    def _open(self, episode: int, ep: Any) -> None:
+        self.episodes[episode] = ep
+        for k, p in self.early.pop(episode, []):
             self.n_early -= 1
-            self.on_tx(k, p)
+            self.handle_tx(k, p)
 
     def on_tx(self, key: str, payload: bytes) -> None:
         self.observer.on_raw(key, payload)
+        self.handle_tx(key, payload)
+
+    def handle_tx(self, key: str, payload: bytes) -> None:
+        """A message on ``tx/*`` (recorded already: one kept early is not recorded twice)."""
         try:
             header = Header.unpack(payload)
         except WireError as exc:
@@ -145,7 +183,7 @@ class Proxy:
                 raise ProtocolError(f"message from node {header.sender} on {key}",
                                     RejectKind.SPOOFED_SENDER)
             if header.kind is Kind.DATA:
-                dm = decode_data(payload)
+                dm = decode_data(payload, header)
                 guard = self.guards.get(header.episode)
                 if guard is not None:
                     if header.stamp != ep.t % 65536:
@@ -172,8 +210,17 @@ class Proxy:
         except (WireError, ProtocolError, KeyError, IndexError, ValueError) as exc:
             self.rt.reject_error(f"{key} (episode {header.episode})", exc)
             return
-        if res is not None:
-            self.publish_step(header.episode, ep, res)
+        self.publish_steps(res, ep)
+
+    def publish_steps(self, res: Any, ep: Any) -> None:
+        """Publish what a step produced: a StepResult of ``ep``, or (episode, result) pairs
+        of a batch, or nothing (None)."""
+        if res is None:
+            return
+        if isinstance(res, StepResult):
+            res = [(ep, res)]
+        for member, r in res:
+            self.publish_step(member.spec.episode, member, r)
 
     def publish_step(self, episode: int, ep: Any, res: Any) -> None:
         topo = ep.topo
@@ -241,6 +288,10 @@ class Proxy:
             self.finished.add(episode)
         if isinstance(ep, RealtimeChannel):
             ep.close()  # its timers
+        elif isinstance(ep, BatchMember):
+            self.publish_steps(ep.close(), None)  # a batch member: the others step without it
+        if self.starting.pop(episode, None) is not None:
+            self.finished.add(episode)
 
 
 async def run(config: RoleConfig, observer: ProxyObserver | None = None) -> int:

@@ -1,5 +1,6 @@
 """The realtime clock in the role processes: the schedules of agentcomm.protocol.realtime on
-asyncio's timers.  No rule and no schedule lives here (see that module for both)."""
+asyncio's timers.  No rule and no schedule lives here (see that module for both, and
+agentcomm.protocol.fidelity for the timing monitor)."""
 
 from __future__ import annotations
 
@@ -23,10 +24,14 @@ class LoopTimers:
     def call_later(self, delay: float, fn: Callable[..., Any], *args: Any) -> asyncio.TimerHandle:
         return self.loop.call_later(delay, fn, *args)
 
+    def call_at(self, when: float, fn: Callable[..., Any], *args: Any) -> asyncio.TimerHandle:
+        return self.loop.call_at(when, fn, *args)
+
 
 def proxy_episode(spec: EpisodeSpec, proxy: Any) -> RealtimeChannel:
     """The realtime channel of one episode inside the proxy process: copies out on
-    ``rx/<receiver>`` (and to the recorder), the load on ``ctl/load`` once it is over."""
+    ``rx/<receiver>`` (and to the recorder, with each release as a one-link delivery), the
+    load (with the proxy's timing) on ``ctl/load`` once it is over."""
     def send(receiver: int, msg: bytes) -> None:
         key = proxy.keys.rx(receiver)
         proxy.rt.put(key, msg)
@@ -36,12 +41,16 @@ def proxy_episode(spec: EpisodeSpec, proxy: Any) -> RealtimeChannel:
     def on_transmit(t, tx, topo) -> None:
         proxy.observer.on_transmit(spec.episode, t, tx, topo)
 
+    def on_deliver(t, d, topo) -> None:
+        proxy.observer.on_deliver(spec.episode, t, d, topo)
+
     episode: RealtimeChannel | None = None
 
     def on_finish() -> None:
         proxy.finish(spec.episode, episode)
 
-    episode = RealtimeChannel(spec, LoopTimers(proxy.rt.loop), send, on_transmit, on_finish)
+    episode = RealtimeChannel(spec, LoopTimers(proxy.rt.loop), send, on_transmit, on_finish,
+                              on_deliver, proxy.rt.queue_depth)
     return episode
 
 
