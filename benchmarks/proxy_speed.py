@@ -31,6 +31,7 @@ import time
 
 import numpy as np
 
+from agentcomm.bench.conditions import BenchSettings
 from agentcomm.protocol.framing import is_frame, pack_frame, unpack_frame
 from agentcomm.protocol.lockstep import (
     EnvEpisode,
@@ -42,6 +43,7 @@ from agentcomm.protocol.lockstep import (
     obs_body,
     senders_of,
 )
+from agentcomm.protocol.plan import plan_episodes
 from agentcomm.settings import ChannelSettings
 from agentcomm.transport.keys import Keys, new_run_id
 from agentcomm.transport.session import Endpoints, block_publisher, free_port, open_session
@@ -165,9 +167,13 @@ def drive(args: argparse.Namespace) -> dict:
     run = new_run_id()
     keys = Keys(run)
     channel = ChannelSettings(loss=args.loss)
-    specs = [EpisodeSpec(episode=e, seed=1000 + e, task=args.task, n_agents=args.agents,
-                         method=args.method, settings=channel)
-             for e in range(args.episodes)]
+    # Issue 10: the proxy takes only starts of a published plan, so the episodes are the plan's.
+    settings = BenchSettings(tasks=(args.task,), methods=(args.method,), channel=channel,
+                             episodes=args.episodes, seed=1000, n_agents=args.agents)
+    plan_body = {"settings": settings.to_dict(), "clock": "lockstep", "truth": False,
+                 "nonce": new_run_id()}
+    # The plan has a clean reference condition too; the benchmark drives the lossy ones only.
+    specs = [p.spec for p in plan_episodes(settings) if p.spec.settings == channel]
     t0 = time.perf_counter()
     plans = [precompute(s) for s in specs]
     pre_s = time.perf_counter() - t0
@@ -189,6 +195,7 @@ def drive(args: argparse.Namespace) -> dict:
              else ["-m", "channel_proxy"])
     proc = subprocess.Popen([sys.executable, *entry, "--run", run,
                              "--connect", connect, "--loss", str(args.loss), *record,
+                             *([] if args.baseline else ["--insecure"]),
                              "--parent-pid", str(os.getpid())],
                             env=env, stderr=subprocess.PIPE, text=True)
     client = open_session(Endpoints(mode="client", connect=(connect,)))
@@ -221,6 +228,7 @@ def drive(args: argparse.Namespace) -> dict:
                                                    history=True)]
     pubs = {s: block_publisher(client, keys.tx(s)) for s in senders}
     start_pub = block_publisher(client, keys.ctl("start"))
+    plan_pub = block_publisher(client, keys.ctl("plan"))
 
     def wait(pred, what: str) -> None:
         with lock:
@@ -230,6 +238,8 @@ def drive(args: argparse.Namespace) -> dict:
     try:
         wait(lambda: state["alive"], "the proxy's liveliness")
         cpu0 = cpu_s(proc.pid)
+        time.sleep(0.5)  # our publishers' declarations reach the proxy through the router
+        plan_pub.put(control(0, 0, ENVIRONMENT, BROADCAST, plan_body))
         loop_s = stepped(specs, plans, senders, n_steps, n_recv, pubs, start_pub, wait, state)
         cpu = cpu_s(proc.pid) - cpu0
     finally:
