@@ -144,7 +144,10 @@ def test_realtime_hands_what_lockstep_hands(name: str, task: str, method: str) -
             gs, gc, gv = got[key]
             assert (gs, gc) == (ws, wc), (key, want[key][:2], got[key][:2])
             assert np.array_equal(np.float32(gv), np.float32(wv)), key
-        assert ch.load() == ProxyEpisodeLoad.of(spec, sent)
+        load = ch.load()
+        fidelity = load.pop("fidelity")  # the proxy's timing (issue 11): on time here
+        assert load == ProxyEpisodeLoad.of(spec, sent)
+        assert fidelity["late_copies"] == 0 and fidelity["max_lateness_ms"] <= 1e-6
 
 
 class ProxyEpisodeLoad:
@@ -176,7 +179,7 @@ def test_a_receiver_acts_at_its_deadline_with_the_newest_copy_per_sender() -> No
     spec = _spec("nav", "full", ChannelSettings(), 9)
     clock = VirtualClock()
     acted: list[tuple[float, int]] = []
-    r = RealtimeReceiver(spec, 0, clock, lambda ep, t, a: acted.append((clock.now(), t)))
+    r = RealtimeReceiver(spec, 0, clock, lambda ep, t, a, timing: acted.append((clock.now(), t)))
     topo = r.task.topology
     sender = next(int(topo.links[li][0]) for li in r.slots if li >= 0)
     r.on_obs(0, np.zeros(1, np.float32))  # sets the deadline timer (not run here)

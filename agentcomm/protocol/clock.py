@@ -27,9 +27,14 @@ class TimerHandle(Protocol):
 
 
 class Timers(Clock, Protocol):
-    """A clock that can also call ``fn(*args)`` once ``delay`` seconds from now."""
+    """A clock that can also call ``fn(*args)`` once ``delay`` seconds from now, or at a time."""
 
     def call_later(self, delay: float, fn: Callable[..., Any], *args: Any) -> TimerHandle: ...
+
+    def call_at(self, when: float, fn: Callable[..., Any], *args: Any) -> TimerHandle:
+        """Call ``fn(*args)`` at time ``when`` of :meth:`now` (schedules against a step
+        clock, not chained delays: issue 11)."""
+        ...
 
 
 class WallClock:

@@ -58,8 +58,10 @@ from agentcomm.wire import (
     Kind,
     RejectKind,
     WireError,
+    data_with_body,
     decode_control,
     encode_data,
+    encode_data_body,
 )
 
 _U16 = 1 << 16
@@ -316,11 +318,11 @@ class SenderEpisode:
                         continue
                     n = int(enc.n[0, j, c])
                     encoding = encoding_of(int(enc.bits[0, j, c]))
-                    values = enc.content[0, j, :n]
+                    body = encode_data_body(enc.content[0, j, :n], encoding)  # once per copy
                     for li, r in self.links[m]:
-                        out.append(encode_data(sender=self.node, receiver=r, stamp=t % _U16,
-                                               seq=int(self.seq[li]) % _U16, copy=c, episode=ep,
-                                               values=values, encoding=encoding))
+                        out.append(data_with_body(sender=self.node, receiver=r, stamp=t % _U16,
+                                                  seq=int(self.seq[li]) % _U16, copy=c,
+                                                  episode=ep, encoding=encoding, body=body))
                         self.seq[li] += 1
         out.append(_control(Kind.END_OF_STEP, self.node, BROADCAST, t, ep,
                             {"t": t, "copies": len(out), "d": self.digest}))
@@ -347,6 +349,43 @@ class StepResult:
     tx: Transmission
     delivery: Delivery
     messages: list[tuple[int, bytes]]  # (receiver, wire message), DATA first then END_OF_STEP
+
+
+def step_messages(topo: Topology, episode: int, t: int, d: Delivery, row: int,
+                  bits: np.ndarray, rx_seq: np.ndarray,
+                  receivers: list[int]) -> list[tuple[int, bytes]]:
+    """The wire messages of one episode's step: every handed copy (row ``row`` of the
+    delivery ``d``) on its receiver's key, then an END_OF_STEP to every receiver.  ``bits``
+    (L, T, C) are the bits per element the copies were sent with; ``rx_seq`` (L,) the links'
+    sequence counters, advanced here."""
+    messages: list[tuple[int, bytes]] = []
+    stale: dict[int, list[int]] = {r: [] for r in receivers}
+    count = dict.fromkeys(receivers, 0)
+    present = np.flatnonzero(d.present[row])
+    if present.size:
+        send_steps = d.send_step[row, present].tolist()
+        copies = d.copy[row, present].tolist()
+        kepts = d.kept[row, present].tolist()
+        stales = d.stale[row, present].tolist()
+        bits_of = bits[present, d.send_step[row, present], d.copy[row, present]].tolist()
+        seqs = rx_seq[present].tolist()
+        content = d.content[row]
+        links = topo.links
+        for k, li in enumerate(present.tolist()):
+            s, r, _ = links[li]
+            sc, kept = send_steps[k], kepts[k]
+            messages.append((r, encode_data(sender=s, receiver=r, stamp=sc % _U16,
+                                            seq=seqs[k] % _U16, copy=copies[k],
+                                            episode=episode, values=content[li, :kept],
+                                            encoding=encoding_of(bits_of[k]))))
+            count[r] += 1
+            if stales[k]:
+                stale[r].append(s)
+        rx_seq[present] += 1
+    for r in receivers:
+        messages.append((r, _control(Kind.END_OF_STEP, PROXY, r, t, episode,
+                                     {"t": t, "n": count[r], "stale": stale[r]})))
+    return messages
 
 
 class ProxyEpisode:
@@ -455,20 +494,8 @@ class ProxyEpisode:
     def _step(self) -> StepResult:
         t, tx, _ = self.transmit_step()
         d = self.channel.deliver(t)
-        messages: list[tuple[int, bytes]] = []
-        ep = self.spec.episode
-        stale: dict[int, list[int]] = {r: [] for r in self.receivers}
-        count = dict.fromkeys(self.receivers, 0)
-        for li in np.flatnonzero(d.present[0]):
-            s, r, _ = self.topo.links[li]
-            sc, c, kept = int(d.send_step[0, li]), int(d.copy[0, li]), int(d.kept[0, li])
-            messages.append((r, self.data_message(int(li), sc, c, d.content[0, li, :kept])))
-            count[r] += 1
-            if d.stale[0, li]:
-                stale[r].append(s)
-        for r in self.receivers:
-            messages.append((r, _control(Kind.END_OF_STEP, PROXY, r, t, ep,
-                                         {"t": t, "n": count[r], "stale": stale[r]})))
+        messages = step_messages(self.topo, self.spec.episode, t, d, 0, self.bits, self.rx_seq,
+                                 self.receivers)
         return StepResult(t, tx, d, messages)
 
     def load(self) -> dict[str, Any]:
@@ -611,9 +638,12 @@ class ActBatch:
 
 
 def action_message(episode: int, agent: int, t: int, action: np.ndarray,
-                   digest: str | None = None) -> bytes:
-    """An agent's action; ``digest`` (issue 10) acknowledges the spec the agent runs."""
-    body: dict[str, Any] = {"t": t, "a": pack_array(action)}
+                   digest: str | None = None,
+                   timing: dict[str, int] | None = None) -> bytes:
+    """An agent's action; ``digest`` (issue 10) acknowledges the spec the agent runs; under
+    the realtime clock ``timing`` may say that it acted after its deadline (``late``) or that
+    copies reached it for another step than theirs (``mistimed``), protocol/fidelity.py."""
+    body: dict[str, Any] = {"t": t, "a": pack_array(action), **(timing or {})}
     if digest is not None:
         body["d"] = digest
     return control(episode, t, agent, ENVIRONMENT, body)
