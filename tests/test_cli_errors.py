@@ -219,8 +219,10 @@ def test_info_on_an_mcap_file_another_program_wrote(tmp_path):
 
 
 def test_agent_timeout_without_an_environment(tmp_path):
-    r = run_cli(["agent", "--id", "0", "--timeout", "3", "--run", f"lonely{os.getpid()}"],
-                cwd=tmp_path)
+    # --insecure: a role started by hand needs a run key or an explicit --insecure (issue 10);
+    # this test is about the wait for an environment, not about keys.
+    r = run_cli(["agent", "--id", "0", "--timeout", "3", "--run", f"lonely{os.getpid()}",
+                 "--insecure"], cwd=tmp_path)
     assert r.returncode == 1, r.stderr
     assert "timed out after 3 s waiting for an environment" in one_error_line(r.stderr)
 
