@@ -8,7 +8,7 @@ tokens reach the supervisor before the environment's ``ctl/finished`` (the cause
 from __future__ import annotations
 
 from agentcomm.protocol.clock import VirtualClock
-from agentcomm.protocol.watch import ACCOUNT_S, SETTLE_S, ChildExit, RunWatch
+from agentcomm.protocol.watch import ACCOUNT_S, RESULTS_S, SETTLE_S, ChildExit, RunWatch
 
 AGENT0 = ChildExit("agent", "agent 0", 101, 0)
 ENV_OK = ChildExit("env", "env", 100, 0)
@@ -134,7 +134,7 @@ def test_results_that_never_arrive_fail_the_run_instead_of_a_partial_success() -
     clock = VirtualClock()
     w = _watch(clock, total=11)
     w.on_finished({"episodes": 11})
-    clock.advance(SETTLE_S - 0.01)
+    clock.advance(RESULTS_S - 0.01)
     assert w.judge([ENV_OK], env_local=True, env_exit=0) is None
     clock.advance(0.01)
     verdict = w.judge([ENV_OK], env_local=True, env_exit=0)

@@ -22,13 +22,20 @@ from typing import Any
 from agentcomm.protocol.clock import Clock
 
 #: How long an exit or a lost token may wait for the environment's account.  The account is
-#: normally tens of milliseconds behind (measured: 80 ms with two CPU hogs on 2 cores); a
-#: clean exit whose account never comes is reported after this.
-SETTLE_S = 5.0
+#: normally tens of milliseconds behind (measured: 80 ms with two CPU hogs on 2 cores), but a
+#: starved supervisor can lag seconds; a clean exit whose account never comes is reported
+#: after this (only that failure waits: a run whose account arrives ends at once).
+SETTLE_S = 15.0
 #: The same for a crash, a kill or a lost token (a frozen role): the environment's account of
 #: it (its error naming the episode and step) usually comes at once; this bounds how much
 #: later than its cause such a failure is reported.
 ACCOUNT_S = 2.0
+#: How long results may trail the environment's ``finished`` before the run is called failed.
+#: A run that succeeds ends the moment its last result is in, so only a run whose results
+#: really are lost waits this long; the bound is generous because a host starved of CPU (a
+#: shared CI machine) can hold the supervisor's loop back for seconds, and a result that is
+#: late must not be mistaken for one that is lost.
+RESULTS_S = 30.0
 #: Silence of the environment beyond the step timeout after which the run is called stuck.
 SILENCE_MARGIN_S = 10.0
 
@@ -73,6 +80,7 @@ class RunWatch:
     timeout: float
     settle_s: float = SETTLE_S
     account_s: float = ACCOUNT_S
+    results_s: float = RESULTS_S
     records: int = 0
     inflight: list[list[int]] = field(default_factory=list)
     last_inflight: list[list[int]] = field(default_factory=list)  # the last non-empty report
@@ -139,10 +147,10 @@ class RunWatch:
                 return Verdict(True)
             # Results still on their way; never a success with results missing.
             waited = now - (self._finished_at if self._finished_at is not None else now)
-            if waited >= self.settle_s:
+            if waited >= self.results_s:
                 return Verdict(False, f"the environment finished {want} episodes but only "
                                       f"{self.records} results reached up within "
-                                      f"{self.settle_s:g} s of its end: results were lost on "
+                                      f"{self.results_s:g} s of its end: results were lost on "
                                       "the way (nothing is reported rather than a part); "
                                       "run again")
             bad = [c for c in exits if c.role == "env" and c.code != 0]
@@ -165,7 +173,9 @@ class RunWatch:
                                   if self.env_error else ""))
             return Verdict(False, str(self.env_error))
         silent = now - self.last_heard
-        if silent > self.timeout + SILENCE_MARGIN_S:
+        # After ``finished`` the environment is done talking: its silence is expected, and
+        # trailing results are bounded by ``results_s`` above.
+        if self.finished is None and silent > self.timeout + SILENCE_MARGIN_S:
             who = "the environment" + ("" if env_local else " (not started here)")
             return Verdict(False, f"no word from {who} for {silent:.0f} s {self.where()}: "
                                   "is it running on this --run and endpoint?")

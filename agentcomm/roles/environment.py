@@ -55,7 +55,6 @@ class Forgery(RoleFailure):
     """A result that did not come from the spec the environment sent (issue 10)."""
 
 
-CONFIRM_S = 1.5  # how long a role whose token went away has to answer its hello
 
 
 class Environment:
@@ -138,7 +137,7 @@ class Environment:
             await self.bind()
 
     async def _confirm_gone(self, who: tuple[str, str], pid: int, token: str) -> None:
-        if await self.rt.confirm_alive(*who, token, CONFIRM_S):
+        if await self.rt.confirm_alive(*who, token):
             self.rt.reject(f"liveliness token of {who[0]} {who[1]} (pid {pid}) withdrawn while "
                            "the role still answers its hello: forged withdrawal, ignored",
                            RejectKind.FAKE_TOKEN)

@@ -39,7 +39,7 @@ from agentcomm.protocol.watch import ChildExit, RunWatch
 from agentcomm.transport.keys import ROLES
 from agentcomm.transport.runtime import RoleConfig, RoleFailure, Runtime
 from agentcomm.transport.security import ENV_VAR, role_config
-from agentcomm.transport.session import SHM_ENV, Endpoints, endpoints, free_port
+from agentcomm.transport.session import SHM_ENV, Endpoints, endpoints, free_port, lease_ms
 from agentcomm.wire import RejectKind, WireError, decode_control
 
 GRACE_S = 3.0
@@ -260,7 +260,7 @@ class Supervisor:
     async def _confirm_lost(self, role: str, ident: str, pid: str) -> None:
         rt = self.rt
         try:
-            answers = await rt.hellos(1.5, rt.keys.config(role, ident))
+            answers = await rt.hellos(lease_ms() / 1000.0, rt.keys.config(role, ident))
         except Exception:  # noqa: BLE001 - the session is closing: the run is ending anyway
             return
         label = role if ident == role else f"{role} {ident}"

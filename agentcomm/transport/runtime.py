@@ -37,6 +37,7 @@ from agentcomm.transport.session import (
     Endpoints,
     NetError,
     block_publisher,
+    lease_ms,
     open_session,
     put_control,
 )
@@ -342,9 +343,15 @@ class Runtime:
         return out
 
     async def confirm_alive(self, role: str, ident: str, token: str,
-                            timeout: float = 1.5) -> bool:
+                            timeout: float | None = None) -> bool:
         """Whether the role still answers with the hello of token ``token``: a liveliness
-        token that went away while its role answers was withdrawn by someone else."""
+        token that went away while its role answers was withdrawn by someone else.
+
+        The wait is one lease by default: a role that is really gone has no queryable left,
+        so the query ends at once, and only a live role starved of CPU (a loaded host) takes
+        long to answer; it gets the same grace its transport gives it."""
+        if timeout is None:
+            timeout = lease_ms() / 1000.0
         try:
             found = await self.hellos(timeout, self.keys.config(role, ident))
         except Exception:  # noqa: BLE001 - a session closing under us: not alive
