@@ -51,7 +51,9 @@ def _wait_running(procs, name: str, seconds: float = 30) -> None:
     while "running" not in procs.log(name):
         assert time.monotonic() < deadline, procs.logs()
         time.sleep(0.05)
-    time.sleep(0.5)  # episodes in flight
+    # Let episodes get under way before the caller kills the environment. Nothing asserted
+    # depends on it: if the run ends first, the roles must exit all the same.
+    time.sleep(0.5)
 
 
 def test_roles_not_kept_exit_when_their_environment_is_gone(procs) -> None:

@@ -187,6 +187,8 @@ def test_the_acl_keeps_each_role_to_its_own_keys(secure, router) -> None:
         deadline = time.monotonic() + 10
         while not allowed <= set(seen) and time.monotonic() < deadline:
             time.sleep(0.05)
+        # A window for the negative check below: denied messages must never arrive, so a
+        # slow host can only make this miss a leak, never fail a correct ACL.
         time.sleep(0.5)
         assert allowed <= set(seen), sorted(allowed - set(seen))
         assert not denied & set(seen), sorted(denied & set(seen))
