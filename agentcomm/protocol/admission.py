@@ -24,10 +24,26 @@ from agentcomm.protocol.plan import plan_episodes
 class PlanGate:
     """The published plan a role checks starts against (None until one arrives)."""
 
-    def __init__(self) -> None:
+    def __init__(self, max_held: int = 10_000) -> None:
         self.nonce: str | None = None
         self.specs: list[EpisodeSpec] | None = None
         self.body: dict[str, Any] = {}
+        # Starts that came before any plan: Zenoh keeps no order across keys, so a role can
+        # hear a start before the plan it belongs to; they are handled again once it arrives.
+        self.max_held = max_held
+        self._held: list[tuple[str, bytes]] = []
+
+    def hold(self, key: str, payload: bytes) -> bool:
+        """Keep a start that came before any plan; False when there is no room for it."""
+        if len(self._held) >= self.max_held:
+            return False
+        self._held.append((key, payload))
+        return True
+
+    def take_held(self) -> list[tuple[str, bytes]]:
+        """The held starts (and forget them), to handle again now that a plan is here."""
+        held, self._held = self._held, []
+        return held
 
     @property
     def ready(self) -> bool:

@@ -73,8 +73,7 @@ class Node:
         self.act_key = self.keys.act(node) if node != COORDINATOR else None
         # Lockstep actions of the episodes ready in one loop iteration, in one task.act call.
         self.batch = ActBatch(self._publish_action, rt.loop.call_soon, rt.fail)
-        self.gate = PlanGate()  # issue 10: starts only of the published plan
-        self.held_starts: list[tuple[str, bytes]] = []  # starts before the plan arrived
+        self.gate = PlanGate(MAX_EARLY)  # issue 10: starts only of the published plan
         self.digests: dict[int, str] = {}
 
     def on_plan(self, key: str, payload: bytes) -> None:
@@ -90,8 +89,7 @@ class Node:
                 self._forget(ep)
             self.finished.clear()
             self.rt.environment_changed(body)
-        held, self.held_starts = self.held_starts, []
-        for k, p in held:
+        for k, p in self.gate.take_held():
             self.on_start(k, p)
 
     # -- episode control ------------------------------------------------------------------------
@@ -109,9 +107,7 @@ class Node:
             return
         ep = spec.episode
         if not self.gate.ready:  # the plan is published first; hold the start until then
-            if len(self.held_starts) < MAX_EARLY:
-                self.held_starts.append((key, payload))
-            else:
+            if not self.gate.hold(key, payload):
                 self.rt.reject(f"{key}: start of episode {ep} before any plan",
                                RejectKind.NOT_PLANNED)
             return

@@ -59,8 +59,7 @@ class Proxy:
         self.batching = not os.environ.get("AGENTCOMM_NO_BATCH")  # one channel per episode
         claimed = rt.config.claims.get("channel")
         self.claimed = ChannelSettings.from_dict(claimed) if claimed else None
-        self.gate = PlanGate()  # issue 10: starts only of the published plan
-        self.held_starts: list[tuple[str, bytes]] = []
+        self.gate = PlanGate(MAX_EARLY)  # issue 10: starts only of the published plan
         self.digests: dict[int, str] = {}
         self.acks: dict[int, dict[str, str]] = {}  # episode -> sender -> acknowledged digest
 
@@ -84,8 +83,7 @@ class Proxy:
             self.digests.clear()
             self.acks.clear()
             self.rt.environment_changed(body)
-        held, self.held_starts = self.held_starts, []
-        for k, p in held:
+        for k, p in self.gate.take_held():
             self.on_start(k, p)
 
     def on_start(self, key: str, payload: bytes) -> None:
@@ -95,9 +93,7 @@ class Proxy:
             self.rt.reject_error(f"bad start on {key}", exc)
             return
         if not self.gate.ready:  # the plan comes first; hold the start until it does
-            if len(self.held_starts) < MAX_EARLY:
-                self.held_starts.append((key, payload))
-            else:
+            if not self.gate.hold(key, payload):
                 self.rt.reject(f"{key}: start of episode {spec.episode} before any plan",
                                RejectKind.NOT_PLANNED)
             return
