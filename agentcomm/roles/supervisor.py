@@ -357,7 +357,7 @@ def run_up(opts: UpOptions, progress=None) -> UpOutcome:
     try:
         outcome = asyncio.run(_up(sup))
     except KeyboardInterrupt:  # SIGINT before the runtime's own handler was installed
-        outcome = UpOutcome(130, f"interrupted (SIGINT) {sup.where()}")
+        outcome = UpOutcome(130, f"interrupted (SIGINT) {sup.watch.where()}")
     finally:
         sup.stop_children()
     if outcome.code == 0:
