@@ -120,3 +120,32 @@ def test_sigint_while_up_starts_is_not_a_traceback(tmp_path, library):
     assert code == 130, (code, err)
     assert "Traceback" not in err, err
     assert flat(err).count("error:") == 1 and "interrupted" in err
+
+
+@pytest.mark.parametrize("ours", [True, False])
+def test_ctrl_c_inside_exec_of_a_string_still_exits_130(tmp_path, ours):
+    """What made the test above fail 1 run in 12: Ctrl-C while ``dataclasses`` runs ``exec``
+    on a string marks the KeyboardInterrupt unhandled in CPython, which then ends a process
+    that caught it with SIGINT (-2).  The console script's own handler raises a subclass,
+    which does not.  Deterministic: the signal is sent from inside the exec.  Run with
+    ``-m`` as the console script is (``-c`` and a script path exit inside CPython's own
+    handling of SystemExit, before the check)."""
+    script = (
+        "import os, signal, sys\n"
+        "from agentcomm.cli import entry\n"
+        f"if {ours}: signal.signal(signal.SIGINT, entry._on_sigint)\n"
+        "try:\n"
+        "    exec('import os, signal; os.kill(os.getpid(), signal.SIGINT); x = 1')\n"
+        "except KeyboardInterrupt:\n"
+        "    sys.exit(130)\n")
+    (tmp_path / "ctrl_c_in_exec.py").write_text(script)
+    proc = subprocess.run([sys.executable, "-m", "ctrl_c_in_exec"], capture_output=True,
+                          text=True, timeout=60, cwd=tmp_path,
+                          env={**os.environ, "PYTHONPATH": f"{tmp_path}:{ROOT}"})
+    if ours:
+        assert proc.returncode == 130, proc.stderr
+    elif proc.returncode == 130:
+        pytest.skip("this Python no longer marks a caught KeyboardInterrupt from exec as "
+                    "unhandled (the workaround is then not needed)")
+    else:  # the CPython behaviour the workaround is for, so the test above can fail
+        assert proc.returncode == -signal.SIGINT, proc.stderr

@@ -1,9 +1,22 @@
-"""Zenoh callbacks (on Zenoh's threads) into the asyncio loop, with batched wake-ups.
+"""Zenoh callbacks (on Zenoh's network thread) into the asyncio loop, in order, batched.
 
-Zenoh has no asyncio API.  A callback appends ``(key, payload)`` to a list; only the first
-item of an empty list schedules a wake-up of the loop (``call_soon_threadsafe``), which then
-handles the whole batch.  Batching the wake-ups roughly doubles throughput compared with one
-``call_soon_threadsafe`` per message.
+Zenoh has no asyncio API.  Every subscription of a process appends ``(bridge, item)`` to one
+shared :class:`Inbox`; only the first item of an empty inbox schedules a wake-up of the loop
+(``call_soon_threadsafe``), which then hands the whole batch to the handlers.  Batching the
+wake-ups roughly doubles throughput compared with one ``call_soon_threadsafe`` per message.
+
+Order is kept across keys, which the protocol relies on: the environment puts its last
+``ctl/result`` before ``ctl/finished`` and ``ctl/stop``, and whoever handles the stop must
+already have the results.  Two things would break it, so neither is done:
+
+* zenoh-python's default runs each subscriber's callback on a thread of its own
+  (``indirect=True``); under load the proxy then handled the stop before the result put
+  before it and closed the recording without the last results (issue 9).  Callbacks here run
+  on Zenoh's network thread (``indirect=False``), which hands over what one link brings in
+  the order the sender put it.  The callback is a few lines under a lock, and every
+  zenoh-python call that blocks releases the GIL, so holding that thread is safe.
+* A wake-up per subscription would let one subscription's batch overtake another's earlier
+  message; hence one inbox per process, not one list per subscription.
 """
 
 from __future__ import annotations
@@ -17,29 +30,20 @@ import zenoh
 Handler = Callable[..., None]
 
 
-class Bridge:
-    """Delivers every sample of the subscribed keys to ``handler(key, payload)`` on the loop,
-    in arrival order.  Exceptions of the handler go to ``on_error`` (default: re-raise)."""
+class Inbox:
+    """The ordered hand-over from Zenoh's network thread to one asyncio loop."""
 
-    def __init__(self, loop: asyncio.AbstractEventLoop, handler: Handler,
-                 on_error: Callable[[BaseException], None] | None = None,
-                 with_kind: bool = False) -> None:
-        self.loop, self.handler, self.on_error = loop, handler, on_error
-        self.with_kind = with_kind  # handler(key, payload, deleted) for liveliness samples
-        self._items: list[tuple] = []
+    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+        self.loop = loop
+        self._items: list[tuple[Bridge, tuple]] = []
         self._lock = threading.Lock()
         self.closed = False
-        self.received = 0
         self.last_batch = 0  # messages found waiting at the last wake-up (a queue depth)
 
-    def callback(self, sample: zenoh.Sample) -> None:
-        """The Zenoh callback (any thread)."""
-        if self.with_kind:
-            item = (str(sample.key_expr), b"", sample.kind == zenoh.SampleKind.DELETE)
-        else:
-            item = (str(sample.key_expr), sample.payload.to_bytes())
+    def push(self, bridge: Bridge, item: tuple) -> None:
+        """Queue ``item`` for ``bridge`` (any thread)."""
         with self._lock:
-            self._items.append(item)
+            self._items.append((bridge, item))
             first = len(self._items) == 1
         if first and not self.closed:
             try:
@@ -51,20 +55,49 @@ class Bridge:
         with self._lock:
             items, self._items = self._items, []
         self.last_batch = len(items)
-        for item in items:
+        for bridge, item in items:
             if self.closed:
                 return
-            self.received += 1
-            try:
-                self.handler(*item)
-            except BaseException as exc:  # noqa: BLE001 - routed to the role's error path
-                if self.on_error is None:
-                    raise
-                self.on_error(exc)
+            bridge.deliver(item)
+
+
+class Bridge:
+    """Delivers every sample of the subscribed keys to ``handler(key, payload)`` on the loop,
+    in arrival order across every bridge of ``inbox``.  Exceptions of the handler go to
+    ``on_error`` (default: re-raise)."""
+
+    def __init__(self, inbox: Inbox, handler: Handler,
+                 on_error: Callable[[BaseException], None] | None = None,
+                 with_kind: bool = False) -> None:
+        self.inbox, self.handler, self.on_error = inbox, handler, on_error
+        self.with_kind = with_kind  # handler(key, payload, deleted) for liveliness samples
+        self.received = 0
+
+    def callback(self, sample: zenoh.Sample) -> None:
+        """The Zenoh callback (Zenoh's network thread)."""
+        if self.with_kind:
+            item = (str(sample.key_expr), b"", sample.kind == zenoh.SampleKind.DELETE)
+        else:
+            item = (str(sample.key_expr), sample.payload.to_bytes())
+        self.inbox.push(self, item)
+
+    def deliver(self, item: tuple) -> None:
+        """Hand ``item`` to the handler (on the loop)."""
+        self.received += 1
+        try:
+            self.handler(*item)
+        except BaseException as exc:  # noqa: BLE001 - routed to the role's error path
+            if self.on_error is None:
+                raise
+            self.on_error(exc)
 
     def subscribe(self, session: zenoh.Session, key: str) -> zenoh.Subscriber:
-        return session.declare_subscriber(key, self.callback)
+        return session.declare_subscriber(key, self._direct())
 
     def subscribe_liveliness(self, session: zenoh.Session, key: str) -> zenoh.Subscriber:
         self.with_kind = True
-        return session.liveliness().declare_subscriber(key, self.callback, history=True)
+        return session.liveliness().declare_subscriber(key, self._direct(), history=True)
+
+    def _direct(self) -> zenoh.handlers.Callback:
+        """``callback`` run on Zenoh's network thread, in arrival order (module docstring)."""
+        return zenoh.handlers.Callback(self.callback, indirect=False)

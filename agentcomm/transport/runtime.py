@@ -31,7 +31,7 @@ import zenoh
 from agentcomm.protocol.auth import AuthError, RoleKeys
 from agentcomm.protocol.framing import is_frame, pack_frame, unpack_frame
 from agentcomm.protocol.text import printable
-from agentcomm.transport.bridge import Bridge
+from agentcomm.transport.bridge import Bridge, Inbox
 from agentcomm.transport.keys import Keys
 from agentcomm.transport.session import (
     Endpoints,
@@ -126,7 +126,7 @@ class Runtime:
         self.bad_messages = 0
         self.frames = not os.environ.get("AGENTCOMM_NO_FRAMES")
         self._outbox: dict[str, list[bytes]] = {}
-        self.bridges: list[Bridge] = []
+        self.inbox: Inbox | None = None  # one per process: order across keys (bridge.py)
         self._flush_scheduled = False
         self._last_log = 0.0
         from agentcomm.protocol.hostile import RejectLedger
@@ -141,6 +141,7 @@ class Runtime:
     # -- lifecycle ------------------------------------------------------------------------------
     async def __aenter__(self) -> Runtime:
         self.loop = asyncio.get_running_loop()
+        self.inbox = Inbox(self.loop)
         # A role allocates many short-lived objects per message and keeps few: move what
         # start-up made out of the collector's way and collect the young generation rarely.
         gc.freeze()
@@ -161,7 +162,7 @@ class Runtime:
         self._declared.append(q)
         # The supervisor ends the run itself; the environment is the one that says stop.
         if self.config.role not in ("up", "env"):
-            stop_bridge = Bridge(self.loop, self._checked(self._on_stop))
+            stop_bridge = Bridge(self.inbox, self._checked(self._on_stop))
             self._declared.append(stop_bridge.subscribe(self.session, self.keys.ctl("stop")))
         return self
 
@@ -275,17 +276,16 @@ class Runtime:
     def subscribe(self, key: str, handler: Callable[[str, bytes], None]) -> Bridge:
         """Hand every message on ``key`` (frames unpacked) whose tags check out to
         ``handler(key, message)``; the others are rejected."""
-        bridge = Bridge(self.loop, self._checked(handler), on_error=self.fail)
+        bridge = Bridge(self.inbox, self._checked(handler), on_error=self.fail)
         self._declared.append(bridge.subscribe(self.session, key))
-        self.bridges.append(bridge)
         return bridge
 
     def queue_depth(self) -> int:
-        """The most Zenoh samples any subscription found waiting at its last wake-up."""
-        return max((b.last_batch for b in self.bridges), default=0)
+        """The Zenoh samples the process found waiting at its last wake-up."""
+        return self.inbox.last_batch if self.inbox is not None else 0
 
     def subscribe_liveliness(self, key: str, handler: Callable[[str, bytes, bool], None]):
-        bridge = Bridge(self.loop, handler, on_error=self.fail)
+        bridge = Bridge(self.inbox, handler, on_error=self.fail)
         self._declared.append(bridge.subscribe_liveliness(self.session, key))
         return bridge
 
@@ -368,7 +368,7 @@ class Runtime:
         self.env_watch = {"pid": plan.get("pid"), "token": plan.get("token"),
                           "keep": bool(plan.get("keep_roles"))}
         if self._env_alive_sub is None and self.session is not None:
-            bridge = Bridge(self.loop, self._on_env_alive, on_error=self.fail)
+            bridge = Bridge(self.inbox, self._on_env_alive, on_error=self.fail)
             self._env_alive_sub = bridge.subscribe_liveliness(
                 self.session, f"{self.keys.base}/alive/env/**")
             self._declared.append(self._env_alive_sub)
