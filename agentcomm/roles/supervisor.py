@@ -308,11 +308,13 @@ class Supervisor:
     async def _a_child_failed(self, wait: float = 2.0) -> bool:
         """Whether a role other than the env exits with an error within ``wait`` s: a role
         that fails (a user method that raised) drops its token just before it exits, and its
-        own error, at the end of its log, says more than "liveliness lost"."""
-        erring = [c for c in self.children if c.role != "env" and "] error: " in c.tail(60)]
-        deadline = time.monotonic() + wait  # only those that said "error:" are waited for
-        while erring:
-            if any(c.proc.poll() not in (None, 0) for c in erring):
+        own error, at the end of its log, says more than "liveliness lost".  Judged by exit
+        status only, never by the wording of a log; a role still running when the wait ends
+        was not the cause (its lost token is reported as such)."""
+        others = [c for c in self.children if c.role != "env"]
+        deadline = time.monotonic() + wait
+        while others:
+            if any(c.proc.poll() not in (None, 0) for c in others):
                 return True
             if time.monotonic() >= deadline:
                 return False
