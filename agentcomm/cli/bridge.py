@@ -197,33 +197,200 @@ def bridge(
         logging.getLogger(__name__).info("bridge stopped: %s", counts)
 
 
-def info(path: Path, as_json: bool) -> None:
-    """``agentcomm info`` of a bridge recording: per direction and key, samples seen,
-    delivered, dropped by reason, planned and measured delays (ms)."""
-    from rich.table import Table
-
-    from agentcomm.cli.output import out
-    from agentcomm.record.bridge import key_stats
-    rows = key_stats(path)
-    if as_json:
-        sys.stdout.write(json.dumps({"file": str(path), "mode": "bridge", "keys": rows}) + "\n")
-        return
-    t = Table(title=f"bridge recording {path}: per key")
-    for c in ("direction", "key", "sent", "delivered", "dropped", "loss %", "delay p50 ms",
-              "delay p95 ms", "measured p50 ms", "measured p95 ms"):
-        t.add_column(c, justify="left" if c in ("direction", "key", "dropped") else "right")
-    for r in rows:
-        drops = sum(r["dropped"].values())
-        p, m = r["planned_ms"] or {}, r["measured_ms"] or {}
-        t.add_row(r["direction"], r["key"], str(r["sent"]), str(r["delivered"]),
-                  ", ".join(f"{k} {v}" for k, v in sorted(r["dropped"].items())) or "0",
-                  f"{100.0 * drops / r['sent']:.1f}", _ms(p.get("p50")), _ms(p.get("p95")),
-                  _ms(m.get("p50")), _ms(m.get("p95")))
-    out.print(t)
+def _load(path: Path, quiet: bool = False) -> dict:
+    from agentcomm.cli.output import err
+    from agentcomm.record.bridge import report
+    from agentcomm.record.reader import RecordingError
+    try:
+        doc = report(path)
+    except RecordingError as exc:
+        fail(str(exc))
+    if not doc["finished"] and not quiet:
+        err.print(f"[bold yellow]warning:[/] {path} is unfinished or damaged ({doc['state']}); "
+                  f"read {doc['samples']} samples. `agentcomm recover {path}` rewrites it.")
+    return doc
 
 
 def _ms(v: float | None) -> str:
     return "" if v is None else f"{v:.1f}"
+
+
+def _key_table(doc: dict, title: str):
+    """One row per (direction, key): what the bridge did with its samples."""
+    from rich.table import Table
+    t = Table(title=title)
+    for c in ("direction", "key", "sent", "delivered", "delayed", "dropped", "loss %",
+              "unsent", "mean B", "delay p50 ms", "p99", "measured p50 ms", "p99 ", "late"):
+        t.add_column(c, justify="left" if c in ("direction", "key", "dropped") else "right")
+    for r in doc["keys"]:
+        drops = sum(r["dropped"].values())
+        p, m = r["planned_ms"] or {}, r["measured_ms"] or {}
+        t.add_row(r["direction"], r["key"], str(r["sent"]), str(r["delivered"]),
+                  str(r["delayed"]),
+                  ", ".join(f"{k} {v}" for k, v in sorted(r["dropped"].items())) or "0",
+                  f"{100.0 * drops / r['sent']:.1f}", str(r["unsent"]),
+                  f"{r['size']['mean']:.0f}", _ms(p.get("p50")), _ms(p.get("p99")),
+                  _ms(m.get("p50")), _ms(m.get("p99")), str(r["late"]))
+    return t
+
+
+def _head(doc: dict):
+    from rich.table import Table
+    h = Table.grid(padding=(0, 2))
+    h.add_column(style="bold")
+    h.add_column()
+    tot = doc["totals"]
+    h.add_row("File", f"{doc['file']} (bridge recording)")
+    h.add_row("State", doc["state"])
+    h.add_row("Duration", f"{doc['duration_s']:.3f} s (first to last sample's arrival)")
+    h.add_row("Samples", f"{doc['samples']:,} on {len(doc['keys'])} keys: {tot['delivered']:,}"
+              f" delivered ({tot['delayed']:,} after a delay), {tot['dropped']:,} dropped, "
+              f"{tot['unsent']:,} unsent at stop; {tot['bytes']:,} payload bytes")
+    for i, g in enumerate(doc["groups"]):
+        from agentcomm.settings import ChannelSettings
+        try:
+            label = ChannelSettings.from_dict(g["channel"]).label()
+        except (KeyError, TypeError, ValueError):
+            label = json.dumps(g.get("channel"))
+        h.add_row(f"Group {i}", f"--impair {g.get('keyexpr')}: {label}")
+    h.add_row("Seed", str(doc["seed"]))
+    from agentcomm.record.bridge import timing_line
+    h.add_row("Fidelity", timing_line(doc["fidelity"]))
+    return h
+
+
+def info(path: Path, as_json: bool) -> None:
+    """``agentcomm info`` of a bridge recording: the rule groups, then per direction and key
+    samples seen, delivered, delayed, dropped by reason, sizes, intended and measured delays,
+    and the fidelity monitor's count of samples forwarded late."""
+    from agentcomm.cli.output import out
+    doc = _load(path, quiet=as_json)
+    if as_json:
+        sys.stdout.write(json.dumps(doc) + "\n")
+        return
+    out.print(_head(doc))
+    out.print(_key_table(doc, f"bridge recording {path.name}: per key"))
+
+
+_EVENTS = ("delivered", "delayed", "dropped", "loss", "queue", "blocked", "unsent", "late")
+
+
+def _event_of(s: dict, events: set[str]) -> bool:
+    names = {s["decision"]}
+    if s["decision"] in ("loss", "queue", "blocked"):
+        names.add("dropped")
+    if s["decision"] == "delivered" and s["delay_ms"] > 0:
+        names.add("delayed")
+    from agentcomm.record.bridge import LATE_MS
+    if s.get("lateness_ms", 0.0) > LATE_MS:
+        names.add("late")
+    return bool(names & events)
+
+
+def inspect(path: Path, keys: list[str] | None, event: list[str] | None, fmt: str,
+            limit: int | None) -> None:
+    """``agentcomm inspect`` of a bridge recording: one row per sample, in arrival order."""
+    from rich.table import Table
+
+    from agentcomm.cli.output import err, out
+    from agentcomm.record.bridge import timed_samples
+    from agentcomm.record.reader import RecordingError, ScanStatus
+    from agentcomm.transport.link import check_keyexpr, keyexpr_matches
+    from agentcomm.transport.session import NetError
+    if event:
+        bad = [e for e in event if e not in _EVENTS]
+        if bad:
+            fail(f"unknown --event {', '.join(bad)} for a bridge recording; choose from "
+                 f"{', '.join(_EVENTS)}")
+    try:
+        kes = [check_keyexpr(k, "--key") for k in keys or ()]
+    except NetError as exc:
+        fail(str(exc))
+    status = ScanStatus()
+    try:
+        docs = sorted(timed_samples(path, status=status),
+                      key=lambda x: (x[0], x[1]["direction"], x[1]["key"], x[1]["index"]))
+    except RecordingError as exc:
+        fail(str(exc))
+    t0 = docs[0][0] if docs else 0
+    seen = {s["key"] for _, s in docs}
+    if kes and not any(keyexpr_matches(k, key) for k in kes for key in seen):
+        fail(f"--key {' '.join(kes)} matches no recorded key; the file has "
+             + ", ".join(sorted(seen)[:8]) + (" ..." if len(seen) > 8 else ""))
+    rows = []
+    for t, s in docs:
+        if kes and not any(keyexpr_matches(k, s["key"]) for k in kes):
+            continue
+        if event and not _event_of(s, set(event)):
+            continue
+        rows.append({"t_s": round((t - t0) / 1e9, 6), **s})
+    cut = limit is not None and len(rows) > limit
+    rows = rows[:limit] if limit is not None else rows
+    if fmt == "ndjson":
+        for r in rows:
+            sys.stdout.write(json.dumps(r) + "\n")
+    else:
+        tab = Table(title=f"samples in {path.name}")
+        for c in ("t s", "direction", "key", "index", "size", "decision", "delay ms",
+                  "measured ms", "lateness ms"):
+            tab.add_column(c, justify="left" if c in ("direction", "key", "decision")
+                           else "right")
+        for r in rows:
+            tab.add_row(f"{r['t_s']:.3f}", r["direction"], r["key"], str(r["index"]),
+                        str(r["size"]), r["decision"],
+                        _ms(r["delay_ms"]) if r["decision"] in ("delivered", "unsent") else "",
+                        _ms(r.get("measured_ms")),
+                        "" if "lateness_ms" not in r else f"{r['lateness_ms']:.2f}")
+        out.print(tab)
+    if cut:
+        err.print(f"showing the first {limit} rows; raise --limit for more")
+    if not rows:
+        err.print("no sample matches the filters")
+    if status.stopped is not None:
+        err.print(f"[bold yellow]warning:[/] {path} is unfinished or damaged "
+                  f"({status.state}); `agentcomm recover {path}` rewrites it")
+
+
+def analyze(path: Path, plot: bool, plot_dir: Path | None, as_json: bool) -> None:
+    """``agentcomm analyze`` of a bridge recording.  A bridge recording has no episodes, tasks
+    or agents, so there are no failure-mode tags: the analysis is per key the drop pattern
+    (runs of consecutive drops), the delay distribution intended and measured, and the
+    fidelity monitor's lateness of every forwarded sample; ``--plot`` draws a timeline."""
+    from rich.table import Table
+
+    from agentcomm.cli.output import err, out
+    doc = _load(path, quiet=as_json)
+    plots: list[Path] = []
+    if plot:
+        from agentcomm.record.bridge_timeline import plot_bridge
+        from agentcomm.record.timeline import plot_dir as default_plot_dir
+        pdir = plot_dir or default_plot_dir(path)
+        try:
+            plots = plot_bridge(path, pdir, doc)
+        except OSError as exc:
+            fail(f"cannot write plots to {pdir}: {exc}")
+    doc["plots"] = [str(p) for p in plots]
+    if as_json:
+        sys.stdout.write(json.dumps(doc) + "\n")
+        return
+    out.print(_head(doc))
+    out.print(_key_table(doc, f"bridge recording {path.name}: per key"))
+    t = Table(title="drop runs and forwarding lateness (actual - intended time) per key")
+    for c in ("direction", "key", "drop runs", "mean run", "longest", "lateness p50 ms",
+              "p99", "max", f"late (> {doc['fidelity']['tolerance_ms']:g} ms)"):
+        t.add_column(c, justify="left" if c in ("direction", "key") else "right")
+    for r in doc["keys"]:
+        b, lt = r["loss_bursts"], r["timing"]
+        lp = lt["lateness_ms"] or {}
+        t.add_row(r["direction"], r["key"], str(b["count"]), f"{b['mean']:.2f}", str(b["max"]),
+                  "" if not lp else f"{lp['p50']:.2f}", "" if not lp else f"{lp['p99']:.2f}",
+                  "" if not lp else f"{lp['max']:.2f}", f"{lt['late']} of {lt['events']}")
+    out.print(t)
+    err.print("a bridge recording has no episodes, tasks or agents: no failure-mode tags "
+              "and no tags file (those are the benchmark's)")
+    if plots:
+        err.print(f"wrote {len(plots)} plot(s) to {plots[0].parent}/: " +
+                  ", ".join(p.name for p in plots))
 
 
 def register(app: typer.Typer) -> None:

@@ -285,15 +285,33 @@ def inspect(
     end: Annotated[int | None, typer.Option("--end", help="last step (inclusive)")] = None,
     fmt: Annotated[str, typer.Option("--format", help="table | ndjson")] = "table",
     limit: Annotated[int | None, typer.Option("--limit", help="at most N rows")] = None,
+    key: Annotated[list[str] | None, typer.Option(
+        "--key", help="bridge recordings: only keys in this key expression, e.g. 'robot1/**' "
+                      "(repeatable)")] = None,
 ) -> None:
     """List recorded events: copies sent, drops and their reason, deliveries, stale repeats.
 
     Filter by episode, link, event and step range; --format ndjson for one JSON per line.
+    A bridge recording lists its samples (filter by --key, --event: delivered, delayed,
+    dropped, loss, queue, blocked, unsent, late).
     """
     if fmt not in ("table", "ndjson"):
         fail(f"--format {fmt!r}: choose table or ndjson")
     if limit is not None and limit < 1:
         fail(f"--limit {limit} must be at least 1 (omit it for every row)")
+    # --- bridge recordings (issue 18): samples per key, not episodes and links ---
+    from agentcomm.record.bridge import is_bridge_recording
+    if is_bridge_recording(path):
+        used = [f for f, v in (("--episode", episode), ("--link", link), ("--start", start),
+                               ("--end", end)) if v]
+        if used:
+            fail(f"{', '.join(used)}: a bridge recording has no episodes, links or steps; "
+                 "filter it with --key KEYEXPR and --event")
+        from agentcomm.cli.bridge import inspect as bridge_inspect
+        return bridge_inspect(path, key, event, fmt, limit)
+    if key:
+        fail("--key applies to bridge recordings; filter this one with --link")
+    # --- end bridge recordings ---
     try:
         links = {S.normalise_link(x) for x in link} if link else None
     except ValueError as exc:
@@ -586,6 +604,17 @@ def analyze(
     """
     if (plot_dir or plot_episode) and not plot:
         fail("--plot-dir and --plot-episode apply to --plot; add --plot")
+    # --- bridge recordings (issue 18): per-key analysis, no failure tags ---
+    from agentcomm.record.bridge import is_bridge_recording
+    if is_bridge_recording(path):
+        used = [f for f, v in (("--out", tags_out), ("--list", show),
+                               ("--plot-episode", plot_episode)) if v]
+        if used:
+            fail(f"{', '.join(used)}: a bridge recording has no episodes and no failure "
+                 "tags; drop it (analyze prints per-key drops, delays and timing)")
+        from agentcomm.cli.bridge import analyze as bridge_analyze
+        return bridge_analyze(path, plot, plot_dir, as_json)
+    # --- end bridge recordings ---
     from agentcomm.record.analyze import analyze as do_analyze
     from agentcomm.record.analyze import tags_path, write_tags
     from agentcomm.record.replay import ReplayError

@@ -48,7 +48,11 @@ class LatenessMeter:
 
     def event(self, due_s: float, now_s: float) -> bool:
         """An event due at ``due_s`` happened at ``now_s``; True when it was late."""
-        lateness_ms = (now_s - due_s) * 1000.0
+        return self.late_by((now_s - due_s) * 1000.0)
+
+    def late_by(self, lateness_ms: float) -> bool:
+        """An event happened ``lateness_ms`` after it was due (the bridge's recordings hold
+        the lateness itself); True when it was late."""
         self.events += 1
         if lateness_ms > self.max_lateness_ms:
             self.max_lateness_ms = lateness_ms

@@ -80,7 +80,7 @@ class Forwarded:
     kind: str                          # put | delete
     encoding: str
     arrived_ns: int                    # wall clock (time.time_ns) at the bridge
-    sent_ns: int | None                # when it was put on the other side (None: dropped)
+    sent_ns: int | None                # when it was put on the other side (None: not sent)
     payload: bytes | None              # only when the recorder asks for payloads
 
 
@@ -89,15 +89,20 @@ class _Scheduler:
 
     def __init__(self) -> None:
         self._heap: list[tuple[float, int, Callable[[], None]]] = []
+        self._abandon: dict[int, Callable[[], None]] = {}
         self._cv = threading.Condition()
         self._seq = 0
         self._stop = False
         self._thread = threading.Thread(target=self._run, name="bridge-scheduler", daemon=True)
         self._thread.start()
 
-    def at(self, due: float, fn: Callable[[], None]) -> None:
+    def at(self, due: float, fn: Callable[[], None],
+           abandon: Callable[[], None] | None = None) -> None:
+        """Run ``fn`` at ``due``; ``abandon`` instead if the scheduler closes first."""
         with self._cv:
             heapq.heappush(self._heap, (due, self._seq, fn))
+            if abandon is not None:
+                self._abandon[self._seq] = abandon
             self._seq += 1
             if self._heap[0][2] is fn:  # only a new earliest deadline changes the wait
                 self._cv.notify()
@@ -123,7 +128,9 @@ class _Scheduler:
                 now = time.monotonic()
                 due = []
                 while self._heap and self._heap[0][0] <= now:
-                    due.append(heapq.heappop(self._heap)[2])
+                    _, seq, fn = heapq.heappop(self._heap)
+                    self._abandon.pop(seq, None)
+                    due.append(fn)
             for fn in due:
                 try:
                     fn()
@@ -131,7 +138,8 @@ class _Scheduler:
                     log.exception("bridge: a delayed delivery failed")
 
     def close(self, drain_s: float) -> None:
-        """Run what falls due within ``drain_s`` seconds, then stop."""
+        """Run what falls due within ``drain_s`` seconds, then stop; what is left gets its
+        ``abandon`` callable (the recorder hears of it: nothing recorded is lost)."""
         deadline = time.monotonic() + drain_s
         while self.pending() and time.monotonic() < deadline:
             time.sleep(0.01)
@@ -139,6 +147,15 @@ class _Scheduler:
             self._stop = True
             self._cv.notify()
         self._thread.join(timeout=5)
+        with self._cv:
+            left = [self._abandon.pop(seq) for _, seq, _ in sorted(self._heap)
+                    if seq in self._abandon]
+            self._heap.clear()
+        for fn in left:
+            try:
+                fn()
+            except Exception:
+                log.exception("bridge: accounting for an unsent sample failed")
 
 
 class BridgeLink:
@@ -158,7 +175,8 @@ class BridgeLink:
         self.sessions: dict[str, zenoh.Session] = {}
         self._decls: list = []
         self._tokens: dict[tuple[str, str], object] = {}
-        self.counts = {"forwarded": 0, "dropped": 0, "queries": 0, "replies": 0, "tokens": 0}
+        self.counts = {"forwarded": 0, "dropped": 0, "unsent": 0, "queries": 0, "replies": 0,
+                       "tokens": 0}
         self._count_lock = threading.Lock()
         try:
             self.sessions["a"] = a.open()
@@ -219,10 +237,14 @@ class BridgeLink:
             self._count("forwarded")
             self._record(Forwarded(d, kind, enc, arrived_ns, time.time_ns(), keep))
 
+        def unsent() -> None:   # the bridge stopped before its due time: recorded as unsent
+            self._count("unsent")
+            self._record(Forwarded(d, kind, enc, arrived_ns, None, keep))
+
         if d.delay_ms <= 0:
             send()
         else:
-            self._sched.at(arrived + d.delay_ms / 1000.0, send)
+            self._sched.at(arrived + d.delay_ms / 1000.0, send, unsent)
 
     def _count(self, what: str) -> None:
         with self._count_lock:
