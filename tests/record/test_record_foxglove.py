@@ -28,8 +28,24 @@ def test_the_checker_refuses_what_foxglove_refuses(schema):
 
 
 def test_every_schema_we_write_is_readable():
-    for name, schema in [*S.SCHEMAS.values(), S.WIRE_SCHEMA, S.FOXGLOVE_EVENT]:
+    from agentcomm.record import bridge
+    for name, schema in [*S.SCHEMAS.values(), S.WIRE_SCHEMA, S.FOXGLOVE_EVENT,
+                         ("agentcomm.BridgeSample", bridge._SAMPLE_SCHEMA),
+                         ("agentcomm.BridgePayload", bridge._PAYLOAD_SCHEMA)]:
         parse_schema(schema, name)
+
+
+def test_every_channel_of_a_bridge_recording_decodes(tmp_path):
+    """A bridge recording with payloads (agentcomm bridge --record-payload): delivered,
+    delayed, dropped and unsent samples, each omitting what does not apply."""
+    from bridge_recordings import make
+
+    from agentcomm.protocol.relay import RuleGroup
+    from agentcomm.record.bridge import TOPIC_PAYLOAD, TOPIC_SAMPLE, samples
+    path = make(tmp_path / "b.mcap", [RuleGroup("a/**", C(loss=0.4, latency_ms=30.0))],
+                {"a/x": 50, "b/y": 20}, payload=True, unsent_after_ms=500.0)
+    assert check_file(path) == {TOPIC_SAMPLE: 70, TOPIC_PAYLOAD: 70}
+    assert {s["decision"] for s in samples(path)} == {"delivered", "loss", "unsent"}
 
 
 @pytest.mark.parametrize(("task", "method", "channel"), [
