@@ -17,6 +17,7 @@ import numpy as np
 from bridge_net import Procs
 
 from agentcomm.protocol.relay import A_TO_B, RuleGroup, decisions_for
+from agentcomm.record.bridge import samples
 from agentcomm.settings import ChannelSettings
 from agentcomm.transport.link import keyexpr_matches
 
@@ -221,9 +222,8 @@ def test_rate_queue_paces_and_drops_tail_as_recorded(tmp_path):
     assert [r["index"] for r in rows] == delivered
     assert {s["decision"] for s in recorded} <= {"delivered", "queue"}
     assert len(recorded) == n and len(delivered) < n          # 120 x 500 B >> 5 000 B queued
-    from agentcomm.record.bridge import TOPIC_PAYLOAD
-    from agentcomm.record.reader import messages
-    payloads = [m.data for m in messages(rec, {TOPIC_PAYLOAD})]
+    from agentcomm.record.bridge import payloads as recorded_payloads
+    payloads = [b for _, b in recorded_payloads(rec)]         # base64 in JSON: exact bytes
     assert len(payloads) == len(list(samples(rec)))           # --record-payload: every sample
     # (a dropped sample is recorded on arrival, a delivered one when sent: sort)
     assert sorted(int.from_bytes(p[:8], "little") for p in payloads if len(p) == size) == list(
@@ -232,3 +232,62 @@ def test_rate_queue_paces_and_drops_tail_as_recorded(tmp_path):
     t = sorted(r["recv_ns"] for r in rows)
     per_sample_ms = size * 8 / rate_bps * 1000.0
     assert (t[-1] - t[0]) / 1e6 >= (len(t) - 1) * per_sample_ms - len(t) * 1.0 - 5.0
+
+
+def test_a_recording_of_real_traffic_through_info_inspect_and_analyze(tmp_path):
+    """One key always lost, one with a fixed delay: what info, inspect and analyze (--json and
+    --plot) say about the bridge's recording of two real publishers."""
+    n_lost, n_slow = 80, 120
+    rec = tmp_path / "real.mcap"
+    with Procs() as ps:
+        a, b = ps.routers(2)
+        br = ps.bridge("--side-a", a, "--side-b", b, "--record", str(rec),
+                       "--impair", "data/lost", "--loss", "1.0",
+                       "--impair", "data/slow", "--latency-ms", "40", ready=False)
+        ps.bridge_ready(br)
+        # the lost key first, with nobody on B yet: its publisher waits for a matching
+        # subscriber (the bridge's) and has ended, its samples at router A, before anything
+        # else starts.  The subscriber then ends with the slow key's ctl/done, which the
+        # bridge saw after every sample of both (in order on its one link to router A).
+        lost = ps.app("pub", a, "data/lost", str(n_lost), ready=False)
+        assert ps.result(lost)["sent"] == n_lost
+        sub = ps.app("sub", b, "data/**", "--token", "ready/sub", "--linger", "0.5",
+                     ready=False)
+        ps.wait_ready(sub)
+        slow = ps.app("pub", a, "data/slow", str(n_slow), "--wait-token", "ready/sub",
+                      ready=False)
+        assert ps.result(slow)["sent"] == n_slow
+        got = ps.result(sub)
+        counts = ps.stop_bridge(br)                   # drains what is still due (40 ms)
+    assert got["done"]
+    assert _data(got["received"], "data/lost") == []
+    from typer.testing import CliRunner
+
+    from agentcomm.cli import app
+    runner = CliRunner()
+    res = runner.invoke(app, ["analyze", str(rec), "--json", "--plot", "--plot-dir",
+                              str(tmp_path / "plots")])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    keys = {k["key"]: k for k in doc["keys"]}
+    k = keys["data/lost"]
+    assert (k["sent"], k["delivered"], k["dropped"]) == (n_lost, 0, {"loss": n_lost})
+    assert k["loss_bursts"]["max"] == n_lost and k["measured_ms"] is None
+    k = keys["data/slow"]
+    assert (k["sent"], k["delivered"], k["delayed"], k["unsent"]) == (n_slow,) * 3 + (0,)
+    assert k["planned_ms"]["p50"] == 40.0 and k["planned_ms"]["max"] == 40.0
+    assert k["measured_ms"]["p50"] >= 40.0 - 1.0          # a timer never fires early by more
+    # the fidelity monitor: lateness = measured - intended, late ones counted, whatever load
+    lat = [s["lateness_ms"] for s in samples(rec) if "lateness_ms" in s]
+    assert doc["fidelity"]["events"] == len(lat) == counts["forwarded"]
+    assert doc["fidelity"]["late"] == sum(v > doc["fidelity"]["tolerance_ms"] for v in lat)
+    assert doc["plots"] == [str(tmp_path / "plots" / "timeline.png")]
+    assert (tmp_path / "plots" / "timeline.png").stat().st_size > 10_000
+    info = json.loads(runner.invoke(app, ["info", str(rec), "--json"]).stdout)
+    assert info["keys"] == doc["keys"]
+    rows = runner.invoke(app, ["inspect", str(rec), "--key", "data/*", "--event", "dropped",
+                               "--format", "ndjson"]).stdout.splitlines()
+    assert sorted(json.loads(r)["index"] for r in rows) == list(range(n_lost))
+    assert {json.loads(r)["key"] for r in rows} == {"data/lost"}
+    from foxglove_check import check_file
+    assert set(check_file(rec)) == {"/agentcomm/bridge/sample"}
