@@ -205,10 +205,17 @@ def _load(path: Path, quiet: bool = False) -> dict:
         doc = report(path)
     except RecordingError as exc:
         fail(str(exc))
+    if not doc["samples"]:
+        _no_samples(path)
     if not doc["finished"] and not quiet:
         err.print(f"[bold yellow]warning:[/] {path} is unfinished or damaged ({doc['state']}); "
                   f"read {doc['samples']} samples. `agentcomm recover {path}` rewrites it.")
     return doc
+
+
+def _no_samples(path: Path) -> None:
+    fail(f"{path} holds no samples: the bridge saw no traffic before it stopped; check "
+         "that the applications publish on the bridged key expressions (--key)")
 
 
 def _ms(v: float | None) -> str:
@@ -312,7 +319,9 @@ def inspect(path: Path, keys: list[str] | None, event: list[str] | None, fmt: st
                       key=lambda x: (x[0], x[1]["direction"], x[1]["key"], x[1]["index"]))
     except RecordingError as exc:
         fail(str(exc))
-    t0 = docs[0][0] if docs else 0
+    if not docs:
+        _no_samples(path)
+    t0 = docs[0][0]
     seen = {s["key"] for _, s in docs}
     if kes and not any(keyexpr_matches(k, key) for k in kes for key in seen):
         fail(f"--key {' '.join(kes)} matches no recorded key; the file has "

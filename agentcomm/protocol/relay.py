@@ -51,6 +51,10 @@ A_TO_B, B_TO_A = "a->b", "b->a"
 DIRECTIONS = (A_TO_B, B_TO_A)
 #: Decisions' reasons.
 DELIVERED, LOSS, QUEUE, BLOCKED = "delivered", "loss", "queue", "blocked"
+#: How late (ms past its intended time) a forwarded sample may be before the host, not the
+#: channel, is blamed: the fidelity monitor's tolerance (protocol/fidelity.py's LatenessMeter
+#: default, the proxy's slack at the default 40 ms step).
+LATE_MS = 10.0
 #: Queue time resolution: the fluid FIFO moves in 1 ms steps.
 QUEUE_STEP_MS = 1.0
 _FIRST_CHAIN = 1024

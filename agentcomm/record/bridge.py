@@ -23,6 +23,7 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from agentcomm.protocol.fidelity import LatenessMeter
+from agentcomm.protocol.relay import LATE_MS
 from agentcomm.record import schemas as S
 from agentcomm.record.writer import package_versions
 
@@ -33,10 +34,6 @@ BRIDGE_METADATA = "agentcomm.bridge"
 UNSENT = "unsent"
 FLUSH_S = 1.0
 
-#: How late (ms past its intended time) a forwarded sample may be before the host, not the
-#: channel, is blamed: the fidelity monitor's tolerance (protocol/fidelity.py's LatenessMeter,
-#: the proxy's slack at the default 40 ms step).
-LATE_MS = 10.0
 
 _N = {"type": "number"}
 _I = {"type": "integer"}

@@ -81,6 +81,8 @@ def run(cfg: BridgeConfig, stop: threading.Event | None = None,
         if link is not None:
             link.close(DRAIN_S)
             counts = dict(link.counts)
+            counts["late"] = link.timing.late          # the fidelity monitor (issue 11's)
+            counts["max_lateness_ms"] = round(link.timing.max_lateness_ms, 3)
         counts["seconds"] = round(time.monotonic() - started, 3)
         if recorder is not None:
             recorder.close(counts)

@@ -32,7 +32,8 @@ from dataclasses import dataclass
 
 import zenoh
 
-from agentcomm.protocol.relay import A_TO_B, B_TO_A, Decision, Relay
+from agentcomm.protocol.fidelity import LatenessMeter
+from agentcomm.protocol.relay import A_TO_B, B_TO_A, LATE_MS, Decision, Relay
 from agentcomm.transport.session import Endpoints, NetError, open_session
 
 log = logging.getLogger(__name__)
@@ -178,6 +179,8 @@ class BridgeLink:
         self.counts = {"forwarded": 0, "dropped": 0, "unsent": 0, "queries": 0, "replies": 0,
                        "tokens": 0}
         self._count_lock = threading.Lock()
+        #: the fidelity monitor, live: every put against its intended time (monotonic)
+        self.timing = LatenessMeter(tolerance_ms=LATE_MS)
         try:
             self.sessions["a"] = a.open()
             self.sessions["b"] = b.open()
@@ -234,17 +237,20 @@ class BridgeLink:
             else:
                 session.put(key, payload, encoding=sample.encoding, attachment=attachment,
                             **qos)
-            self._count("forwarded")
+            with self._count_lock:
+                self.counts["forwarded"] += 1
+                self.timing.event(due, time.monotonic())
             self._record(Forwarded(d, kind, enc, arrived_ns, time.time_ns(), keep))
 
         def unsent() -> None:   # the bridge stopped before its due time: recorded as unsent
             self._count("unsent")
             self._record(Forwarded(d, kind, enc, arrived_ns, None, keep))
 
+        due = arrived + d.delay_ms / 1000.0
         if d.delay_ms <= 0:
             send()
         else:
-            self._sched.at(arrived + d.delay_ms / 1000.0, send, unsent)
+            self._sched.at(due, send, unsent)
 
     def _count(self, what: str) -> None:
         with self._count_lock:

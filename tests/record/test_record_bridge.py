@@ -178,3 +178,12 @@ def test_the_scheduler_hands_what_it_never_ran_to_abandon():
     sched.close(drain_s=0.0)
     # each exactly once: run or abandoned ("due" may run before the stop), in due order
     assert (ran, abandoned) in (([], ["x", 0, 1, 2]), (["due"], [0, 1, 2]))
+
+
+def test_a_bridge_recording_without_samples_exits_2(tmp_path):
+    from agentcomm.record.bridge import BridgeRecorder
+    rec = BridgeRecorder(tmp_path / "e.mcap", {"seed": 0, "groups": []})
+    rec.close({"forwarded": 0})
+    for cmd in ("info", "inspect", "analyze"):
+        res = runner.invoke(app, [cmd, str(tmp_path / "e.mcap")], env={"COLUMNS": "200"})
+        assert res.exit_code == 2 and "holds no samples" in res.stderr, (cmd, res.output)
