@@ -126,6 +126,8 @@ def info(path: File, as_json: Json = False) -> None:
 
     Duration, start and end, messages per channel, per link the copies sent, delivered and
     dropped by reason, delay percentiles, settings, and every episode with its results.
+    A bridge recording: its rule groups and, per key, samples delivered, delayed and dropped,
+    delays intended and measured, and the samples forwarded late.
     """
     # --- bridge recordings (issue 18): their own per-key summary ---
     from agentcomm.record.bridge import is_bridge_recording
@@ -600,7 +602,9 @@ def analyze(
     Each tag: episode, agent, first and last step, kind, evidence (docs/recording.md). The
     tags are written to FILE.tags.mcap as foxglove.Event and foxglove.Log messages (and with
     --json). --plot draws each episode's timeline: one row per link (delivered, late, dropped,
-    stale, ...), per-agent progress, the tags as spans.
+    stale, ...), per-agent progress, the tags as spans.  A bridge recording (agentcomm bridge
+    --record) has no tags: per key drops, drop runs, delays and forwarding lateness, and
+    --plot writes one timeline with a row per key (docs/bridge.md).
     """
     if (plot_dir or plot_episode) and not plot:
         fail("--plot-dir and --plot-episode apply to --plot; add --plot")
