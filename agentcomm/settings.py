@@ -361,6 +361,11 @@ class ScheduleChange:
                    tuple((k, v) for k, v in (d.get("values") or [])))
 
 
+def overridden(base: ChannelSettings, over: dict[str, Any]) -> ChannelSettings:
+    """``base`` with the fields of ``over`` set, as a schedule sets them (live control too)."""
+    return _overridden(base, over)
+
+
 def _overridden(base: ChannelSettings, over: dict[str, Any]) -> ChannelSettings:
     """``base`` with a schedule's fields set.  Loss models replace each other: a change that
     sets ``loss``/``burst`` (an outage, say) drops a base gemodel or 4-state model for its

@@ -28,13 +28,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from agentcomm.channel.core import Channel, Delivery, Transmission
 from agentcomm.core import Outgoing, Topology
-from agentcomm.settings import ChannelSettings, ScheduleChange, SettingsError
+from agentcomm.settings import ChannelSettings, ScheduleChange, SettingsError, overridden
 
 #: Attributes that carry state from one step to the next; every segment shares them.
 _STATE = ("arrival", "kept", "_kept_flat", "_ring", "_current", "mem_content", "mem_kept",
@@ -193,3 +194,64 @@ def _share_state(segments: list[Channel], e: int, topology: Topology, n_steps: i
             s._capacity = np.full((e, n_links, n_steps), np.inf)
             s._queue_limit = np.full(e, np.inf)
             s._queue_of = np.broadcast_to(np.arange(n_links), (e, n_links))
+
+
+# ---------------------------------------------------------------------------------------------
+# Live control (``agentcomm ctl set``): a change taken while a run goes is a schedule change
+# appended from the step where it takes effect, so the one rule above applies it, in the proxy
+# and in a replay alike.
+
+
+def live_change(step: int, values: dict[str, Any]) -> ScheduleChange:
+    """The schedule change a live ``set`` of ``values`` is, from ``step`` to the end."""
+    return ScheduleChange(step, None, tuple(values.items()))
+
+
+def with_live_changes(settings: ChannelSettings,
+                      changes: Sequence[tuple[int, dict[str, Any]]]) -> ChannelSettings:
+    """``settings`` with each (step, values) change appended to its schedule, in order (a
+    later change wins where they overlap, as in a schedule file).  Raises SettingsError."""
+    if not changes:
+        return settings
+    extra = tuple(live_change(s, v) for s, v in changes)
+    return replace(settings, schedule=(settings.schedule or ()) + extra)
+
+
+def live_settings(settings: ChannelSettings, values: dict[str, Any]) -> ChannelSettings:
+    """The channel ``settings`` become with ``values`` set (what ``ctl get`` shows), checked by
+    the settings' own validation: raises SettingsError naming the flag and its valid range,
+    or the setting that cannot be changed live (``step_ms``, ``budget``, ``schedule``)."""
+    live_change(0, values)  # the names: what a schedule may set
+    flat = overridden(replace(settings, schedule=None), values)  # the values, flag by flag
+    with_live_changes(settings, [(0, values)])  # and together with the run's own schedule
+    return replace(flat, schedule=settings.schedule)
+
+
+def rescheduled(old: Channel, settings: Sequence[ChannelSettings], t: int) -> Channel:
+    """A channel for ``settings`` (the old ones with changes from step ``t`` on) that carries
+    on from ``old`` before it transmitted step ``t``: the same decisions for the steps before
+    ``t`` (every draw is counter-based), and the old state (copies in flight, memories, queues,
+    loads) copied into it.  The proxy swaps an episode's channel for this at a live change."""
+    new = Channel(list(settings), old.seeds, old.topology, old.n_steps, old.copies, old.dim)
+    for name in (*_STATE, "handed_at", "handed_step", "handed_copy"):
+        if name in ("_ring", "_current", "_kept_flat", "load"):
+            continue
+        src, dst = getattr(old, name, None), getattr(new, name, None)
+        if src is not None and dst is not None:
+            np.copyto(dst, src)  # in place: the segments of ``new`` share these arrays
+    for f in ("messages", "payload_bits", "wire_bytes"):
+        np.copyto(getattr(new.load, f), getattr(old.load, f))
+    if old._direct:
+        # Nothing was delayed: every copy sent before t was delivered before t.  A new
+        # channel without delays either hands this step's copies, kept in _current.
+        for ch in (new, *getattr(new, "_segments", ())):
+            ch._current = old._current
+    else:
+        e_m = len(old.seeds) * old.topology.n_messages
+        for u in range(max(0, t - old.depth + 1), t):  # the steps whose copies may be due
+            a, b = (u % old.depth) * e_m, (u % new.depth) * e_m
+            new._ring[b:b + e_m] = old._ring[a:a + e_m]
+    if isinstance(new, ScheduledChannel) and t > 0:
+        new._active = new._at[min(t - 1, len(new._at) - 1)]
+        new.params = new._active.params
+    return new
