@@ -47,6 +47,10 @@ from agentcomm.wire import (
 )
 
 PROXY_NODE = 0xFFFF  # the proxy's node id (agentcomm.protocol.lockstep.PROXY)
+#: ``agentcomm ctl``: an operator who changes the proxy's channel live (issue 13).  It shares a
+#: pair key with the proxy only, and signs only its queries on ``ctl/channel``.
+OPERATOR = "operator"
+OPERATOR_NODE = 0xFFFB
 KEY_BYTES = 32
 FILE_FORMAT = "agentcomm-run-key/2"
 _PAIR_LABEL = b"agentcomm pair key v2"
@@ -70,13 +74,13 @@ def role_label(role: str, ident: str) -> str:
     ``up`` or ``agent-<i>``."""
     if role == "agent":
         return f"agent-{int(ident)}"
-    if role in ("env", "proxy", "coordinator", "up"):
+    if role in ("env", "proxy", "coordinator", "up", OPERATOR):
         return role
     raise ValueError(f"unknown role {role!r}")
 
 
 _NODE_OF = {"env": ENVIRONMENT, "proxy": PROXY_NODE, "coordinator": COORDINATOR,
-            "up": SUPERVISOR}
+            "up": SUPERVISOR, OPERATOR: OPERATOR_NODE}
 _LABEL_OF = {v: k for k, v in _NODE_OF.items()}
 
 
@@ -129,6 +133,10 @@ def route(suffix: str) -> Route:
         return Route(_name_label(parts[1]), ("env",))
     if head == "ctl" and len(parts) >= 2:
         what = parts[1]
+        if what == "channel" and len(parts) == 2:  # live control: the operator asks the proxy
+            return Route(OPERATOR, ("proxy",))
+        if what == "channel" and parts[2:] == ["reply"]:  # (the suffix its replies are tagged as)
+            return Route("proxy", (OPERATOR,))
         if what == "load" and len(parts) == 2:
             return Route("proxy", ("env",))
         if what in ("rejected", "config") and len(parts) == 4:
@@ -157,8 +165,18 @@ def pair_key(master: bytes, a: str, b: str) -> bytes:
 
 
 def derive_role_keys(master: bytes, label: str, peers: Iterable[str]) -> RoleKeys:
-    """The key file of role ``label``: its pair keys with every peer (never the master)."""
-    return RoleKeys(label, {p: pair_key(master, label, p) for p in peers if p != label})
+    """The key file of role ``label``: its pair keys with every peer (never the master).  The
+    operator (``agentcomm ctl``) and the proxy share a key; no other role has one with it, so
+    the environment's broadcasts carry no tag for it."""
+    return RoleKeys(label, {p: pair_key(master, label, p) for p in peers_of(label, peers)})
+
+
+def peers_of(label: str, peers: Iterable[str]) -> list[str]:
+    """The roles ``label`` shares a pair key with, of a run's ``peers``."""
+    if label == OPERATOR:
+        return ["proxy"]
+    out = [p for p in peers if p not in (label, OPERATOR)]
+    return [*out, OPERATOR] if label == "proxy" else out
 
 
 def spec_digest(body: dict) -> str:
@@ -206,7 +224,7 @@ class RoleKeys:
                 if want is None:
                     raise ValueError("a master key file needs the role it is used for")
                 master = bytes.fromhex(doc["master"])
-                peers = roster(int(doc["agents"]))
+                peers = [*roster(int(doc["agents"])), OPERATOR]
                 if want not in peers:
                     raise ValueError(f"the master key file is for {doc['agents']} agents; "
                                      f"it has no key for {want}")
@@ -295,6 +313,6 @@ def strip(message: bytes) -> bytes:
     return message
 
 
-__all__ = ["AuthError", "HEADER_SIZE", "RoleKeys", "Route", "derive_role_keys", "label_of",
-           "new_master", "node_of", "pair_key", "role_label", "roster", "route",
-           "spec_digest", "strip"]
+__all__ = ["OPERATOR", "AuthError", "HEADER_SIZE", "RoleKeys", "Route", "derive_role_keys",
+           "label_of", "new_master", "node_of", "pair_key", "peers_of", "role_label", "roster",
+           "route", "spec_digest", "strip"]

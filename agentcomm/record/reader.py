@@ -221,6 +221,12 @@ class Episode:
     start_ns: int | None = None
     #: DATA messages the proxy published (log_time, sender, receiver, stamp, copy), in order
     releases: list[tuple[int, int, int, int, int]] = field(default_factory=list)
+    #: live changes of its channel (agentcomm ctl set): (change number, first step, values)
+    live: list[tuple[int, int, dict[str, Any]]] = field(default_factory=list)
+
+    def live_changes(self) -> list[tuple[int, dict[str, Any]]]:
+        """(step, values) of every live change of the episode, in the order taken."""
+        return [(step, values) for _, step, values in sorted(self.live, key=lambda x: x[0])]
 
 
 def _release(episodes: dict[int, Episode], m: Msg) -> None:
@@ -251,6 +257,7 @@ class Recording:
     start_ns: int | None
     end_ns: int | None
     wire: list[Msg]
+    controls: list[dict[str, Any]] = field(default_factory=list)  # /agentcomm/control
 
     @staticmethod
     def load(path: str | Path, *, wire: bool = False) -> Recording:
@@ -259,6 +266,7 @@ class Recording:
         episodes: dict[int, Episode] = {}
         counts: dict[str, int] = {}
         raw: list[Msg] = []
+        controls: list[dict[str, Any]] = []
         start = end = None
         kinds = {S.TOPIC_TX: "tx", S.TOPIC_RX: "rx", S.TOPIC_TRUTH: "truth",
                  S.TOPIC_DECISIONS: "decisions"}
@@ -276,6 +284,12 @@ class Recording:
                 continue
             obj = m.json()
             if "episode" not in obj:
+                continue
+            if m.topic == S.TOPIC_CONTROL:
+                controls.append(obj)
+                if obj["episode"] >= 0:
+                    episodes.setdefault(obj["episode"], Episode(obj["episode"])).live.append(
+                        (int(obj["change"]), int(obj["step"]), dict(obj["values"])))
                 continue
             ep = episodes.get(obj["episode"])
             if ep is None:
@@ -306,4 +320,4 @@ class Recording:
                         else:
                             ep.end[k] = v
         return Recording(Path(path), status, run_metadata(meta), dict(sorted(episodes.items())),
-                         counts, start, end, raw)
+                         counts, start, end, raw, controls)

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from agentcomm.bench.runner import BatchResult
+from agentcomm.channel.schedule import with_live_changes
 from agentcomm.core import Method, Policy, Task
 from agentcomm.methods import make_method
 from agentcomm.record.reader import Episode, Recording
@@ -124,6 +125,8 @@ def build_groups(rec: Recording, method: str | None = None,
                 continue
             g = groups[key] = Group(task, meth, rec_name, [], [], [], pol)
         ch = ChannelSettings.from_dict(st["channel"])
+        if ep.live:  # changed live (agentcomm ctl set): the same changes at the same steps
+            ch = with_live_changes(ch, ep.live_changes())
         unsupported = _not_replayable(ch)
         if seeded and st.get("clock", "lockstep") != "realtime":
             unsupported = ""
@@ -145,8 +148,21 @@ def _not_replayable(ch: ChannelSettings) -> str:
                                    ("--trace-up", ch.trace_up is not None),
                                    ("--trace-down", ch.trace_down is not None),
                                    ("--duplicate", ch.duplicate > 0), ("--ber", ch.ber > 0),
-                                   ("--schedule", ch.schedule is not None)) if on]
+                                   ("--schedule or live changes of "
+                                    + ", ".join(_not_logged(ch)), bool(_not_logged(ch))))
+             if on]
     return ", ".join(names)
+
+
+#: Settings whose decisions the log holds (loss and delay): a schedule or live change of
+#: these alone replays from the log exactly.
+LOGGED = frozenset({"loss", "burst", "burst_reading", "gemodel", "loss_state", "latency_ms",
+                    "async_steps", "jitter_ms", "jitter_dist", "jitter_corr", "reorder"})
+
+
+def _not_logged(ch: ChannelSettings) -> list[str]:
+    """Settings a schedule (or live change) of ``ch`` sets that the log does not decide."""
+    return sorted({name for c in ch.schedule or () for name, _ in c.values} - LOGGED)
 
 
 def run_group(g: Group, rec: Recording, *, trace: bool = False) -> BatchResult:

@@ -33,6 +33,7 @@ TOPIC_TRUTH = "/agentcomm/env/truth"
 TOPIC_TAGS = "/agentcomm/tags"
 TOPIC_SCENE = "/agentcomm/scene"  # foxglove.SceneUpdate per step (agentcomm.record.scene)
 TOPIC_DECISIONS = "/agentcomm/decisions"  # what each agent decoded and did, per step
+TOPIC_CONTROL = "/agentcomm/control"  # live changes of the channel (agentcomm ctl set)
 TOPIC_LOG = "/agentcomm/log"  # foxglove.Log: failure tags at the step they start
 WIRE_PREFIX = "/agentcomm/wire/"
 WIRE_ENCODING = "agentcomm-wire"  # format 1 wire channels: header || msgpack body, docs/wire.md
@@ -301,6 +302,18 @@ SCHEMAS[TOPIC_DECISIONS] = ("agentcomm.Decision", _schema(
      "received": _d(_INT, "CP agent: cells its method decoded from the others"),
      "fused": _d(_INT, "CP agent: cells in its fused map")},
     ["episode", "step", "node", "role"]))
+
+SCHEMAS[TOPIC_CONTROL] = ("agentcomm.ChannelControl", _schema(
+    "agentcomm.ChannelControl",
+    "A live change of the proxy's channel (agentcomm ctl set) and where it took effect: one "
+    "record per episode it applies to (episode -1: taken, before any episode it applies to)",
+    {"change": _d(_INT, "number of the change, 1, 2, ... in the order the proxy took them"),
+     "time_ns": _d(_INT, "when the proxy took it (Unix time, ns)"),
+     "episode": _d(_INT, "episode it applies to (-1: none yet)"),
+     "step": _d(_INT, "first step of that episode it applies to (0: from the start)"),
+     "values": obj(_channel_props(), "the ChannelSettings fields it sets"),
+     "origin": _d(_STR, "operator (authenticated with the run's operator key) or insecure")},
+    ["change", "time_ns", "episode", "step", "values"]))
 
 #: Decoded view of a wire message: header, a summary of the payload, and the exact bytes.
 WIRE_SCHEMA = ("agentcomm.WireMessage", _schema(

@@ -659,6 +659,11 @@ class Recorder:
         self._json(S.TOPIC_EPISODE_END, self._now(episode, END_STEP),
                    {"episode": int(episode), "scores": keep, "result": _jsonable(scores)})
 
+    def on_control(self, record: dict[str, Any]) -> None:
+        """A live change of the channel (agentcomm ctl set) and where it took effect
+        (``/agentcomm/control``, schemas.py); at the time the proxy took it."""
+        self._json(S.TOPIC_CONTROL, int(record["time_ns"]), _jsonable(record))
+
     def on_rejections(self, role: str, ident: str, report: dict[str, Any]) -> None:
         """Nothing more to write: the report is in the recording already, as the raw message
         the proxy hands to :meth:`on_raw`."""

@@ -15,12 +15,16 @@ from __future__ import annotations
 
 import logging
 import os
+import time
+from dataclasses import replace
 from typing import Any
 
+from agentcomm.channel.schedule import live_settings, rescheduled, with_live_changes
 from agentcomm.protocol.admission import PlanGate
 from agentcomm.protocol.batch import BatchMember, ProxyBatch, batch_key
 from agentcomm.protocol.hooks import NullObserver, ProxyObserver
 from agentcomm.protocol.hostile import SequenceGuard, reject_unstarted, rejection_report
+from agentcomm.protocol.live import LiveControl, parse_request
 from agentcomm.protocol.lockstep import (
     PROXY,
     EpisodeSpec,
@@ -30,7 +34,7 @@ from agentcomm.protocol.lockstep import (
     control,
 )
 from agentcomm.protocol.realtime import RealtimeChannel
-from agentcomm.settings import ChannelSettings
+from agentcomm.settings import ChannelSettings, SettingsError
 from agentcomm.transport.runtime import RoleConfig, Runtime, log
 from agentcomm.wire import (
     ENVIRONMENT,
@@ -40,6 +44,7 @@ from agentcomm.wire import (
     WireError,
     decode_control,
     decode_data,
+    encode_control,
 )
 
 MAX_EARLY = 100_000
@@ -62,6 +67,8 @@ class Proxy:
         self.gate = PlanGate(MAX_EARLY)  # issue 10: starts only of the published plan
         self.digests: dict[int, str] = {}
         self.acks: dict[int, dict[str, str]] = {}  # episode -> sender -> acknowledged digest
+        self.live = LiveControl()  # live changes of the channel (agentcomm ctl; issue 13)
+        self.template: ChannelSettings | None = self.claimed  # the last episode's channel
 
     def on_plan(self, key: str, payload: bytes) -> None:
         try:
@@ -119,6 +126,8 @@ class Proxy:
         self.acks[spec.episode] = {}
         self.observer.on_episode_spec(spec.episode, spec.to_body())
         self.observer.on_episode_start(spec.episode, spec.seed, spec.settings.to_dict())
+        self.template = spec.settings
+        spec = self._with_live(spec)
         if spec.clock == "realtime":
             from agentcomm.roles.realtime import proxy_episode
             self._open(spec.episode, proxy_episode(spec, self))
@@ -143,7 +152,16 @@ class Proxy:
             for m in members:
                 self._open(m.spec.episode, m)
 
+    def _with_live(self, spec: EpisodeSpec) -> EpisodeSpec:
+        """``spec`` with every live change taken so far, from step 0 (each recorded)."""
+        if not self.live.changes:
+            return spec
+        for c in self.live.changes:
+            self.observer.on_control(c.record(spec.episode, 0))
+        return replace(spec, settings=with_live_changes(spec.settings, self.live.from_start()))
+
     def _open(self, episode: int, ep: Any) -> None:
+        ep.settings_now = ep.spec.settings  # what its channel runs, live changes included
         self.episodes[episode] = ep
         for k, p in self.early.pop(episode, []):
             self.n_early -= 1
@@ -242,6 +260,86 @@ class Proxy:
         self.guards.pop(episode, None)
         self.finished.add(episode)
 
+    # -- live control (agentcomm ctl; agentcomm.protocol.live) ------------------------------------
+    def on_control(self, payload: bytes) -> bytes:
+        """A ``ctl/channel`` query (its tags checked already): the reply to send."""
+        try:
+            _, body = decode_control(payload)
+            op, nonce, values = parse_request(body)
+            if op == "set":
+                self._set(values, nonce)
+            reply = {"ok": True, **self._state()}
+        except SettingsError as exc:  # the operator's values: the fix, not a hostile message
+            reply = {"ok": False, "error": str(exc), "kind": "settings"}
+        except (WireError, ValueError, TypeError) as exc:  # ControlError included
+            self.rt.reject_error("ctl/channel (query)", exc)
+            reply = {"ok": False, "error": str(exc), "kind": "refused"}
+        return encode_control(Kind.CONTROL, sender=PROXY, receiver=0xFFFF, stamp=0,
+                              episode=0, body=reply)
+
+    def _state(self) -> dict[str, Any]:
+        merged = self.live.merged()
+        channel = None
+        if self.template is not None:
+            channel = live_settings(self.template, merged).to_dict() if merged else \
+                self.template.to_dict()
+        return {"run": self.rt.config.run, "channel": channel, "overrides": merged,
+                "changes": self.live.summary(), "in_flight": len(self.episodes),
+                "secured": self.rt.auth is not None}
+
+    def _set(self, values: dict[str, Any], nonce: str) -> None:
+        """Take a live change: check it against every channel it will change, then apply it
+        at the next step of each episode in flight (later episodes start with it)."""
+        eps = [(e, ep) for e, ep in sorted(self.episodes.items()) if not ep.done]
+
+        def check(v: dict[str, Any]) -> None:
+            bases = {ep.settings_now for _, ep in eps} | {
+                s.settings for s in self.starting.values()}
+            if self.template is not None:
+                bases.add(self.template)
+            for base in bases or {ChannelSettings()}:
+                live_settings(base, v)
+                with_live_changes(base, [(0, v)])
+
+        origin = "operator" if self.rt.auth is not None else "insecure"
+        change = self.live.take(values, nonce, time.time_ns(), origin, check)
+        log(self.rt.config.label, f"live change {change.number}: {values}")
+        applied = 0
+        batches: dict[int, Any] = {}
+        for e, ep in eps:
+            if isinstance(ep, BatchMember):
+                batches.setdefault(id(ep.batch), ep.batch)
+                continue
+            step = ep.t
+            if step >= ep.n_steps:
+                continue
+            ep.settings_now = with_live_changes(ep.settings_now, [(step, values)])
+            channel = rescheduled(ep.channel, [ep.settings_now], step)
+            if isinstance(ep, RealtimeChannel):
+                ep.base.channel = channel
+            ep.channel = channel
+            self.observer.on_control(change.record(e, step))
+            applied += 1
+        for batch in batches.values():
+            step = batch.t
+            for m in batch.members:
+                m.settings_now = with_live_changes(getattr(m, "settings_now", m.spec.settings),
+                                                   [(step, values)])
+            batch.channel = rescheduled(batch.channel, [m.settings_now for m in batch.members],
+                                        step)
+            for m in batch.members:
+                if not m.left and not m.done:
+                    self.observer.on_control(change.record(m.spec.episode, step))
+                    applied += 1
+        # lockstep starts taken in this loop iteration: their channel is not built yet
+        for e, spec in list(self.starting.items()):
+            self.starting[e] = replace(spec, settings=with_live_changes(spec.settings,
+                                                                       [(0, values)]))
+            self.observer.on_control(change.record(e, 0))
+            applied += 1
+        if not applied:
+            self.observer.on_control(change.record(-1, -1))
+
     def on_truth(self, key: str, payload: bytes) -> None:
         try:
             header, body = decode_control(payload)
@@ -306,6 +404,7 @@ async def run(config: RoleConfig, observer: ProxyObserver | None = None) -> int:
                 rt.subscribe(rt.keys.ctl("truth"), p.on_truth)
             if observer.wants_results:
                 rt.subscribe(rt.keys.ctl("result"), p.on_result)
+            rt.answer(rt.keys.ctl("channel"), "ctl/channel/reply", p.on_control)
             rt.announce()
             log(config.label, f"up on run {config.run}")
             await rt.stop.wait()

@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import logging
 import os
 import shutil
 import signal
@@ -31,13 +32,21 @@ from typing import Any
 
 from agentcomm.bench.conditions import BenchSettings
 from agentcomm.bench.sweep import BenchResults, EpisodeRecord, summarize_records
-from agentcomm.protocol.auth import RoleKeys, derive_role_keys, new_master, role_label, roster
+from agentcomm.protocol.auth import (
+    OPERATOR,
+    RoleKeys,
+    derive_role_keys,
+    new_master,
+    role_label,
+    roster,
+)
 from agentcomm.protocol.clock import WallClock
+from agentcomm.protocol.live import control_file_text
 from agentcomm.protocol.plan import needs_coordinator, plan_episodes
 from agentcomm.protocol.text import printable
 from agentcomm.protocol.watch import ChildExit, RunWatch
 from agentcomm.transport.keys import ROLES
-from agentcomm.transport.runtime import RoleConfig, RoleFailure, Runtime
+from agentcomm.transport.runtime import RoleConfig, RoleFailure, Runtime, log
 from agentcomm.transport.security import ENV_VAR, role_config
 from agentcomm.transport.session import SHM_ENV, Endpoints, endpoints, free_port, lease_ms
 from agentcomm.wire import RejectKind, WireError, decode_control
@@ -85,6 +94,7 @@ class UpOptions:
     extra_env_args: list[str] = field(default_factory=list)
     insecure: bool = False        # --insecure: no run key, unauthenticated messages
     master: bytes | None = None   # the run's master key (--run-key); None: a fresh one
+    control_file: str | None = None  # where agentcomm ctl finds the run (issue 13)
 
 
 @dataclass
@@ -116,6 +126,33 @@ class Supervisor:
         if self.master is None:
             return None
         return derive_role_keys(self.master, role_label(role, ident), self.peers)
+
+    def write_control_file(self, connect: list[str]) -> None:
+        """The file ``agentcomm ctl --run RUN`` reads (mode 0600): where to connect and the
+        operator's key (agentcomm.protocol.live).  Live control is an extra: a file that
+        cannot be written is a warning, not a failed run."""
+        path = self.opts.control_file
+        if path is None or "proxy" not in self.opts.roles:
+            return
+        key = None if self.master is None else derive_role_keys(
+            self.master, OPERATOR, self.peers).to_json()
+        text = control_file_text(self.opts.run, connect, key)
+        try:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+            with os.fdopen(fd, "w") as fh:
+                fh.write(text)
+            os.chmod(path, 0o600)
+            self.control_written = path
+        except OSError as exc:
+            log("up", f"cannot write {path} ({exc.strerror or exc}): agentcomm ctl needs "
+                      "--connect and --run-key for this run", logging.WARNING)
+
+    def remove_control_file(self) -> None:
+        path = getattr(self, "control_written", None)
+        if path is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(path)
 
     def _key_pipe(self, role: str, ident: str) -> int:
         """A pipe's read end holding the role's key file (read once by the child)."""
@@ -334,6 +371,7 @@ class Supervisor:
 
 async def _up(sup: Supervisor) -> UpOutcome:
     own, kids = sup.hub()
+    sup.write_control_file(kids)
     config = RoleConfig(role="up", ident="up", run=sup.opts.run, endpoints=own,
                         timeout=sup.opts.timeout, auth=sup.role_keys("up", "up"))
     async with Runtime(config) as rt:
@@ -362,6 +400,7 @@ def run_up(opts: UpOptions, progress=None) -> UpOutcome:
         outcome = UpOutcome(130, f"interrupted (SIGINT) {sup.watch.where()}")
     finally:
         sup.stop_children()
+        sup.remove_control_file()
     if outcome.code == 0:
         shutil.rmtree(sup.logdir, ignore_errors=True)
     else:

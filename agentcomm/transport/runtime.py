@@ -280,6 +280,37 @@ class Runtime:
         self._declared.append(bridge.subscribe(self.session, key))
         return bridge
 
+    def answer(self, key: str, reply_suffix: str, handler: Callable[[bytes], bytes]) -> None:
+        """Answer Zenoh queries on ``key`` on the loop: ``handler(message)`` gets the query's
+        payload once its tags check out and returns the reply (a CONTROL message), sealed
+        here for the asker as ``reply_suffix`` (agentcomm.protocol.auth.route).  A query that
+        does not check out is rejected (counted by kind) and answered with an error reply
+        saying why, so the asker does not wait for a timeout."""
+        loop = self.loop
+
+        def on_query(query: zenoh.Query) -> None:  # Zenoh's thread: hand it to the loop
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            loop.call_soon_threadsafe(self._answer, query, key, reply_suffix, payload, handler)
+
+        self._declared.append(self.session.declare_queryable(key, on_query))
+
+    def _answer(self, query: zenoh.Query, key: str, reply_suffix: str, payload: bytes,
+                handler: Callable[[bytes], bytes]) -> None:
+        try:
+            refused = self.check_error(key, payload)
+            if refused is not None:
+                self.reject_error(f"{key} (query)", refused)
+                query.reply_err(f"refused: {refused}".encode())
+                return
+            reply = handler(payload)
+            if self.auth is not None:
+                reply = self.auth.seal(key, reply_suffix, reply)
+            query.reply(key, reply)
+        except zenoh.ZError as exc:  # the asker gave up (its timeout): nothing to answer
+            log(self.config.label, f"could not answer a query on {key}: {exc}", logging.DEBUG)
+        finally:
+            query.drop()
+
     def queue_depth(self) -> int:
         """The Zenoh samples the process found waiting at its last wake-up."""
         return self.inbox.last_batch if self.inbox is not None else 0
