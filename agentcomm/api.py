@@ -95,6 +95,12 @@ def channel_settings(sweep: Names | None = None, **channel: Any) -> ChannelSetti
     return result
 
 
+def channel_values(**channel: Any) -> dict[str, Any]:
+    """Channel options in the form :class:`ChannelSettings` holds (netem lists and trace
+    files parsed), unvalidated: what a live change (``agentcomm ctl set``) sets."""
+    return _parsed_models(channel)
+
+
 def _parsed_models(values: dict[str, Any]) -> dict[str, Any]:
     """The channel models' text forms (a netem parameter list, a trace or schedule file) as
     the values :class:`ChannelSettings` holds; anything else unchanged."""

@@ -13,7 +13,7 @@ from typing import Annotated, Any
 import typer
 
 from agentcomm import __version__
-from agentcomm.cli import bench, bridge, net, record, report, security
+from agentcomm.cli import bench, bridge, ctl, net, record, report, security
 from agentcomm.cli.output import fail
 
 app = typer.Typer(
@@ -52,7 +52,7 @@ def _interruptible(command: Callable[..., Any]) -> Callable[..., Any]:
     return run
 
 
-for group in (bench, net, record, report, bridge, security):
+for group in (bench, net, record, report, bridge, security, ctl):
     group.register(app)
 for _command in app.registered_commands:
     _command.callback = _interruptible(_command.callback)

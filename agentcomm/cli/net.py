@@ -205,7 +205,8 @@ def up(
                      concurrency=concurrency, clock=clock, timeout=timeout,
                      given=tuple(given), record=record, insecure=insecure,
                      master=None if master is None else master[0],
-                     record_args=tuple(record_opts.to_args()))
+                     record_args=tuple(record_opts.to_args()),
+                     control_file=f"runs/{run}.ctl.json")  # agentcomm ctl (issue 13)
     from agentcomm.protocol.plan import plan_episodes
     total = len(plan_episodes(settings))
     with progress_bar(total, "episodes", quiet=as_json) as bar:

@@ -169,6 +169,9 @@ class ChannelFlags:
                         help="with --contention: packet times the medium carries per step")
     csma_a: float = option(0.01, "--csma-a", typ=float, panel=MEDIUM_PANEL,
                            help="with --contention csma: propagation delay in packet times")
+    #: the flags set on the command line (``ctl set`` changes those alone)
+    given: frozenset[str] = field(default=frozenset(), compare=False,
+                                  metadata={"option": None})
 
     def values(self) -> dict[str, Any]:
         return flag_values(self)
@@ -313,7 +316,10 @@ def flags(*, channel: bool = False, run: RunDefaults | None = None) -> Callable[
 
     def deco(func: F) -> F:
         sig = inspect.signature(func, eval_str=True)
-        own = [p for name, p in sig.parameters.items() if name not in ("channel", "what")]
+        # A parameter of the command annotated typer.Context gets the one context typer gives.
+        ctx_names = [n for n, p in sig.parameters.items() if p.annotation is typer.Context]
+        own = [p for name, p in sig.parameters.items()
+               if name not in ("channel", "what", *ctx_names)]
         added: list[inspect.Parameter] = []
         if channel:
             added += _group_params(ChannelFlags, {})
@@ -328,13 +334,18 @@ def flags(*, channel: bool = False, run: RunDefaults | None = None) -> Callable[
         @functools.wraps(func)
         def wrapper(**values: Any) -> Any:
             context = values.pop("flags_context")
+            for name in ctx_names:
+                values[name] = context
             if run is not None:
                 given = frozenset(
                     f.name for f in fields(RunFlags) if f.metadata.get("option") is not None
                     and context.get_parameter_source(f.name).name != "DEFAULT")
                 values["what"] = _build(RunFlags, values, {"given": given})
             if channel:
-                values["channel"] = _build(ChannelFlags, values, {})
+                given_ch = frozenset(
+                    f.name for f in fields(ChannelFlags) if f.metadata.get("option") is not None
+                    and context.get_parameter_source(f.name).name != "DEFAULT")
+                values["channel"] = _build(ChannelFlags, values, {"given": given_ch})
             return func(**values)
 
         params = [*added, *(p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in own), ctx]

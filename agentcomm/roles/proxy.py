@@ -285,6 +285,7 @@ class Proxy:
                 self.template.to_dict()
         return {"run": self.rt.config.run, "channel": channel, "overrides": merged,
                 "changes": self.live.summary(), "in_flight": len(self.episodes),
+                "steps": {str(e): ep.t for e, ep in sorted(self.episodes.items())},
                 "secured": self.rt.auth is not None}
 
     def _set(self, values: dict[str, Any], nonce: str) -> None:
