@@ -36,8 +36,8 @@ def _group_flags(cls) -> set[str]:
 
 
 def test_every_channel_setting_has_its_flag():
-    assert {f.name for f in fields(opt.ChannelFlags)} == {f.name for f in
-                                                          fields(ChannelSettings)}
+    flags = {f.name for f in fields(opt.ChannelFlags) if f.metadata.get("option") is not None}
+    assert flags == {f.name for f in fields(ChannelSettings)}
 
 
 @pytest.mark.parametrize("command", ["bench", "up", "env", "proxy"])
@@ -83,3 +83,21 @@ def test_flags_feed_the_api_under_the_same_names():
     names = set(inspect.signature(api.settings).parameters) | {f.name for f in
                                                                fields(ChannelSettings)}
     assert set(what.values()) | set(channel.values()) <= names
+
+
+def test_the_channel_flags_given_are_known(monkeypatch):
+    """``ChannelFlags.given``: the flags set on the command line (ctl set changes only those),
+    a flag set to its default included."""
+    import typer
+    from typer.testing import CliRunner
+
+    seen = {}
+
+    @opt.flags(channel=True)
+    def cmd(channel: opt.ChannelFlags) -> None:
+        seen["given"] = channel.given
+
+    app = typer.Typer()
+    app.command()(cmd)
+    assert CliRunner().invoke(app, ["--loss", "0", "--latency-ms", "40"]).exit_code == 0
+    assert seen["given"] == {"loss", "latency_ms"}

@@ -202,4 +202,4 @@ def test_no_run_answering_is_an_error_not_a_hang(tmp_path) -> None:
     from agentcomm.transport.session import free_port
     r = _cli(tmp_path, "ctl", "--run", "nobody", "--connect",
              f"tcp/127.0.0.1:{free_port()}", "--insecure", "--timeout", "1", "get")
-    assert r.returncode in (1, 2) and "error:" in r.stderr and "\n" == r.stderr[-1:]
+    assert r.returncode in (1, 2) and "error:" in r.stderr and r.stderr[-1:] == "\n"
