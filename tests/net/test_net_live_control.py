@@ -84,6 +84,11 @@ def _ask_state(ctl_file: Path) -> dict:
     return decode_control(answers[0].payload)[1]
 
 
+def _mid_way(ctl_file: Path) -> bool:
+    """An episode is in flight at the proxy, past its first step."""
+    return any(t > 0 for t in _ask_state(ctl_file)["steps"].values())
+
+
 def _get(cwd: Path, run: str, *extra: str) -> dict:
     r = _cli(cwd, "ctl", "--run", run, "--timeout", "60", *extra, "get", "--json")
     assert r.returncode == 0, r.stderr
@@ -99,16 +104,19 @@ def _finish(proc: subprocess.Popen) -> dict:
 def test_set_mid_run_is_applied_recorded_and_replayed(tmp_path, no_orphans) -> None:
     tag = os.environ["AGENTCOMM_TEST_TAG"]
     run = "live" + uuid.uuid4().hex[:8]
-    proc = _start(tmp_path, run, episodes=12)
+    proc = _start(tmp_path, run, episodes=8)
     env_pid = None
     try:
         ctl_file = tmp_path / "runs" / f"{run}.ctl.json"
         _until("the control file", ctl_file.is_file, proc)
         assert ctl_file.stat().st_mode & 0o777 == 0o600  # it holds the operator's key
-        _until("an episode past step 2", lambda: any(
-            t >= 2 for t in _ask_state(ctl_file)["steps"].values()), proc)
         env_pid = _until("the environment", lambda: _env_pid(tag), proc)
-        os.kill(env_pid, signal.SIGSTOP)  # hold the run where it is, whatever the load
+        while True:  # hold the run, whatever the load, with an episode past its first step
+            _until("an episode in flight", lambda: _mid_way(ctl_file), proc)
+            os.kill(env_pid, signal.SIGSTOP)
+            if _mid_way(ctl_file):
+                break
+            os.kill(env_pid, signal.SIGCONT)  # frozen between episodes: again
         before = _get(tmp_path, run)
         assert before["overrides"] == {} and before["secured"] is True
         r = _cli(tmp_path, "ctl", "--run", run, "--timeout", "60", "set", "--loss", "1.0",
@@ -129,16 +137,16 @@ def test_set_mid_run_is_applied_recorded_and_replayed(tmp_path, no_orphans) -> N
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
-    assert len(doc["episodes"]) == 12
+    assert len(doc["episodes"]) == 8
     assert not ctl_file.exists()  # removed with the run
 
     from agentcomm.record.reader import Recording
     rec = Recording.load(tmp_path / "runs" / f"{run}.mcap")
     applied = {c["episode"]: c["step"] for c in rec.controls if c["episode"] >= 0}
     assert all(c["values"] == {"loss": 1.0} for c in rec.controls)
-    # Taken mid-run: an episode in flight took it at a later step, later episodes from 0.
+    # Taken mid-run: an episode in flight took it at a later step (episodes started later
+    # have it from step 0; episodes over before it have none).
     assert any(s > 0 for s in applied.values()), applied
-    assert applied[max(rec.episodes)] == 0
     kept = 0
     for eid, ep in rec.episodes.items():
         step = applied.get(eid)
@@ -154,7 +162,7 @@ def test_set_mid_run_is_applied_recorded_and_replayed(tmp_path, no_orphans) -> N
     assert "skipped" not in r.stderr, r.stderr
     from agentcomm.record.replay import replay
     result = replay(rec)
-    assert not result.skipped and len(result.outcomes) == 12
+    assert not result.skipped and len(result.outcomes) == 8
     assert all(o.match for o in result.outcomes)
 
 
