@@ -91,11 +91,6 @@ def test_help_groups_the_flags_by_model():
         assert pos[4] < text.index("--trace-up")
 
 
-@pytest.mark.parametrize("flag", [["--duplicate", "0.1"], ["--ber", "1e-4"]])
-def test_realtime_refuses_models_its_per_copy_path_lacks(flag):
-    r = invoke(["up", "--task", "nav", "--clock", "realtime", *flag, "--no-record"])
-    assert r.exit_code == 2
-    assert "not supported with --clock realtime yet" in flat(r.output)
 
 
 def test_a_trace_no_link_uses_is_warned_about(tmp_path):

@@ -199,8 +199,8 @@ def register(app: typer.Typer) -> None:
         given = sorted(channel.given)
         fixed = [FIXED[g] for g in given if g in FIXED]
         if fixed:
-            fail(f"ctl set cannot change {', '.join(fixed)} of a running run: start a run "
-                 "with them (agentcomm up)")
+            fail(f"ctl set cannot change {', '.join(fixed)} of a running run: give "
+                 f"{'it' if len(fixed) == 1 else 'them'} to a new run (agentcomm up)")
         if not given:
             fail("ctl set changes nothing: give a channel flag, e.g. --loss 0.5")
         flags = channel.values()

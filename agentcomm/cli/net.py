@@ -79,11 +79,9 @@ def _check_run(run: str) -> str:
 def _check_clock(clock: str, channel: ChannelSettings | None = None) -> None:
     if clock not in ("lockstep", "realtime"):
         fail(f"--clock {clock!r}: choose lockstep or realtime")
-    if clock == "realtime" and channel is not None and (channel.duplicate or channel.ber):
-        # The realtime proxy hands copies one by one (Channel.release), which does not yet
-        # deliver second instances or flip payload bits: refuse rather than ignore them.
-        fail("--duplicate and --ber are not supported with --clock realtime yet; use "
-             "--clock lockstep (docs/channel-models.md)")
+    # --duplicate and --ber run under both clocks: the realtime proxy's per-copy path
+    # (Channel.release) hands second instances and flips payload bits as deliver does
+    # (tests/net/test_net_realtime_conformance.py).
 
 
 def _role_config(role, ident, run, listen, connect, parent_pid, timeout, multicast,

@@ -35,3 +35,27 @@ def test_realtime_equals_lockstep_or_is_flagged(no_orphans) -> None:
     print(f"realtime vs lockstep: differing {differing}, flagged {flagged}")
     assert set(differing) <= set(flagged), (differing, flagged)
     assert doc["fidelity_ok"] == (not flagged)
+
+
+def test_realtime_duplicates_and_bit_errors_equal_lockstep_or_are_flagged(no_orphans) -> None:
+    """--duplicate and --ber under the realtime clock (issue 13: its per-copy path hands
+    second instances and flips payload bits): lockstep's results, or flagged."""
+    # With this loss, each model changes the scores of the impaired episodes (a proxy that
+    # ignored duplicates or bit errors would differ from lockstep here).
+    args = ("--task", "nav", "--method", "full", "--latency-ms", "100", "--loss", "0.6",
+            "--duplicate", "0.5", "--ber", "2e-4", "--step-ms", "100", "--episodes", "3",
+            "--concurrency", "6")
+    _, doc, _ = agentcomm_up(*args, "--clock", "realtime", "--no-record")
+    ref = run_bench(BenchSettings(tasks=("nav",), methods=("full",), episodes=3,
+                                  channel=ChannelSettings(latency_ms=100.0, loss=0.6,
+                                                          duplicate=0.5, ber=2e-4,
+                                                          step_ms=100.0)))
+    assert len(doc["episodes"]) == len(ref.episodes) == 6
+    differing, flagged = [], []
+    for i, (rt, ls) in enumerate(zip(doc["episodes"], ref.episodes, strict=True)):
+        if rt["timing_flagged"]:
+            flagged.append(i)
+        if any(rt[k] != getattr(ls, k) for k in COLUMNS):
+            differing.append(i)
+    print(f"realtime vs lockstep: differing {differing}, flagged {flagged}")
+    assert set(differing) <= set(flagged), (differing, flagged)
