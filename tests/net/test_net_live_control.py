@@ -157,6 +157,10 @@ def test_set_mid_run_is_applied_recorded_and_replayed(tmp_path, no_orphans) -> N
     assert kept > 0
 
     path = str(tmp_path / "runs" / f"{run}.mcap")
+    from foxglove_check import check_file  # every record decodes under its schema
+
+    from agentcomm.record import schemas as S
+    assert check_file(path)[S.TOPIC_CONTROL] == len(rec.controls)
     r = _cli(tmp_path, "replay", path)
     assert r.returncode == 0, r.stderr
     assert "skipped" not in r.stderr, r.stderr
