@@ -73,3 +73,31 @@ def check_output_file(path: str | os.PathLike[str], what: str = "output file") -
                                              "not a directory")
     _probe(base, path, what)
     return path
+
+
+def control_file(run: str) -> Path:
+    """Where ``up`` leaves the control file of run ``run`` for ``agentcomm ctl`` (issue 13):
+    the user's runtime directory (``$XDG_RUNTIME_DIR/agentcomm``, else
+    ``TMPDIR/agentcomm-UID``), private to the user, so ``ctl --run RUN`` finds a run from any
+    directory and nothing is written beside the user's files."""
+    base = os.environ.get("XDG_RUNTIME_DIR")
+    d = Path(base) / "agentcomm" if base else Path(tempfile.gettempdir()) / (
+        f"agentcomm-{os.getuid()}")
+    return d / f"{run}.ctl.json"
+
+
+def private_dir(directory: Path) -> Path:
+    """``directory``, created mode 0700 if missing; an existing one must be the user's own and
+    closed to others (a shared temporary directory could be someone else's).  Raises
+    OutputPathError naming the problem."""
+    try:
+        directory.mkdir(mode=0o700, parents=True, exist_ok=True)
+        st = directory.lstat()
+    except OSError as exc:
+        raise OutputPathError(exc.errno or errno.EIO,
+                              f"{directory}: {exc.strerror or exc}") from None
+    if not directory.is_dir() or directory.is_symlink() or st.st_uid != os.getuid() \
+            or st.st_mode & 0o077:
+        raise OutputPathError(errno.EPERM, f"{directory} is not a private directory of this "
+                                           f"user (chmod 700 {directory}, or remove it)")
+    return directory

@@ -2,8 +2,9 @@
 
 ``ctl --run RUN get`` prints the proxy's channel; ``ctl --run RUN set --loss 0.5`` changes it
 from the next step of every episode in flight (agentcomm.protocol.live).  A run that ``up``
-started on this host is found through ``runs/RUN.ctl.json`` (its endpoint and the operator's
-key, mode 0600); elsewhere give ``--connect`` and ``--run-key`` (the run's master key file).
+started on this host is found through its control file (agentcomm.paths.control_file: its
+endpoint and the operator's key, mode 0600, in the user's private runtime directory);
+elsewhere give ``--connect`` and ``--run-key`` (the run's master key file).
 """
 
 from __future__ import annotations
@@ -51,7 +52,8 @@ def _target(run: str, control_file: str | None, connect: list[str] | None,
         fail("--run-key and --insecure exclude each other: choose one")
     if timeout <= 0:
         fail(f"--timeout {timeout} must be positive")
-    path = Path(control_file or f"runs/{run}.ctl.json")
+    from agentcomm.paths import control_file as default_control_file
+    path = Path(control_file or default_control_file(run))
     file_connect: list[str] = []
     file_key: str | None = None
     found = path.is_file()
@@ -63,12 +65,12 @@ def _target(run: str, control_file: str | None, connect: list[str] | None,
         if file_run != run:
             fail(f"{path} is the control file of run {file_run}, not {run}")
     elif control_file is not None:
-        fail(f"--control-file {control_file} does not exist (up writes runs/RUN.ctl.json "
-             "while the run goes)")
+        fail(f"--control-file {control_file} does not exist (up writes one while the run "
+             f"goes, as {default_control_file(run)})")
     endpoints = tuple(connect or file_connect)
     if not endpoints:
         fail(f"run {run}: no {path} (written by `agentcomm up` while the run goes): is it "
-             "running on this host? Elsewhere give --connect ENDPOINT")
+             "running on this host, as this user? Elsewhere give --connect ENDPOINT")
     keys = None
     if run_key:
         try:
@@ -164,7 +166,7 @@ def register(app: typer.Typer) -> None:
         run: Annotated[str, typer.Option("--run", help="the run id (agentcomm up --run RUN)")],
         control_file: Annotated[str | None, typer.Option(
             "--control-file", help="the run's control file (endpoint and operator key)",
-            show_default="runs/RUN.ctl.json")] = None,
+            show_default="written by up in the user's runtime directory")] = None,
         connect: Annotated[list[str] | None, typer.Option(
             "--connect", help="Zenoh endpoint of the run (instead of the control file)")] = None,
         run_key: RunKey = None, insecure: Insecure = False,

@@ -17,7 +17,7 @@ from agentcomm.cli import record as rec
 from agentcomm.cli.bench import explain, print_summary, settings_or_fail, warn_unused_traces
 from agentcomm.cli.output import err, fail, progress_bar
 from agentcomm.cli.security import Insecure, RunKey, role_keys  # issue 10: run keys
-from agentcomm.paths import OutputPathError, check_output_file
+from agentcomm.paths import OutputPathError, check_output_file, control_file
 from agentcomm.settings import ChannelSettings, SettingsError
 
 Connect = Annotated[list[str] | None, typer.Option(
@@ -204,7 +204,7 @@ def up(
                      given=tuple(given), record=record, insecure=insecure,
                      master=None if master is None else master[0],
                      record_args=tuple(record_opts.to_args()),
-                     control_file=f"runs/{run}.ctl.json")  # agentcomm ctl (issue 13)
+                     control_file=str(control_file(run)))  # agentcomm ctl (issue 13)
     from agentcomm.protocol.plan import plan_episodes
     total = len(plan_episodes(settings))
     with progress_bar(total, "episodes", quiet=as_json) as bar:

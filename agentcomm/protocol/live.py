@@ -115,8 +115,8 @@ class LiveControl:
 
 # ---------------------------------------------------------------------------------------------
 # The control file: how ``agentcomm ctl --run RUN`` reaches a run that ``up`` started on this
-# host.  ``up`` writes it (mode 0600) as ``runs/RUN.ctl.json`` and removes it at the end: the
-# endpoint to connect to and the operator's pair key with the proxy (null with --insecure).
+# host.  ``up`` writes it (mode 0600, agentcomm.paths.control_file) and removes it at the end:
+# the endpoint to connect to and the operator's pair key with the proxy (null: --insecure).
 
 CONTROL_FORMAT = "agentcomm-ctl/1"
 

@@ -32,6 +32,7 @@ from typing import Any
 
 from agentcomm.bench.conditions import BenchSettings
 from agentcomm.bench.sweep import BenchResults, EpisodeRecord, summarize_records
+from agentcomm.paths import private_dir
 from agentcomm.protocol.auth import (
     OPERATOR,
     RoleKeys,
@@ -138,7 +139,7 @@ class Supervisor:
             self.master, OPERATOR, self.peers).to_json()
         text = control_file_text(self.opts.run, connect, key)
         try:
-            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            private_dir(Path(path).parent)
             fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
             with os.fdopen(fd, "w") as fh:
                 fh.write(text)

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import pytest
 
+from agentcomm.paths import control_file
+
 pytestmark = [pytest.mark.net, pytest.mark.slow]
 
 WAIT_S = 120.0
@@ -107,7 +109,7 @@ def test_set_mid_run_is_applied_recorded_and_replayed(tmp_path, no_orphans) -> N
     proc = _start(tmp_path, run, episodes=8)
     env_pid = None
     try:
-        ctl_file = tmp_path / "runs" / f"{run}.ctl.json"
+        ctl_file = control_file(run)
         _until("the control file", ctl_file.is_file, proc)
         assert ctl_file.stat().st_mode & 0o777 == 0o600  # it holds the operator's key
         env_pid = _until("the environment", lambda: _env_pid(tag), proc)
@@ -176,7 +178,7 @@ def test_a_set_without_the_runs_key_is_refused_and_counted(tmp_path, no_orphans)
     proc = _start(tmp_path, run, episodes=2)
     env_pid = None
     try:
-        ctl_file = tmp_path / "runs" / f"{run}.ctl.json"
+        ctl_file = control_file(run)
         _until("the control file", ctl_file.is_file, proc)
         env_pid = _until("the environment", lambda: _env_pid(tag), proc)
         os.kill(env_pid, signal.SIGSTOP)  # the run waits for us
