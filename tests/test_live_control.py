@@ -101,3 +101,92 @@ def test_live_settings_is_the_flat_view_and_keeps_the_runs_schedule():
     # a loss change drops a gemodel, as a schedule change does
     g = live_settings(ChannelSettings(gemodel=(0.1, 0.5, 1.0, 0.0)), {"loss": 0.2})
     assert g.gemodel is None and g.loss == 0.2
+
+
+# -- authorisation and the ledger (agentcomm.protocol.auth, agentcomm.protocol.live) ----------
+
+def _keys(label: str, master: bytes):
+    from agentcomm.protocol.auth import derive_role_keys, roster
+    return derive_role_keys(master, label, roster(4))
+
+
+def _query(values=None):
+    from agentcomm.protocol.auth import OPERATOR_NODE
+    from agentcomm.protocol.live import request
+    from agentcomm.protocol.lockstep import PROXY
+    from agentcomm.wire import Kind, encode_control
+    return encode_control(Kind.CONTROL, sender=OPERATOR_NODE, receiver=PROXY, stamp=0,
+                          episode=0, body=request("set", "n" * 16, values or {"loss": 1.0}))
+
+
+KEY = "agentcomm/r1/ctl/channel"
+
+
+def test_the_operator_shares_a_key_with_the_proxy_alone():
+    from agentcomm.protocol.auth import OPERATOR, new_master
+    m = new_master()
+    assert _keys(OPERATOR, m).peers() == ["proxy"]
+    assert OPERATOR in _keys("proxy", m).peers()
+    for label in ("env", "coordinator", "up", "agent-0"):
+        assert OPERATOR not in _keys(label, m).peers()  # no tag for it on any broadcast
+    # the operator's key file derived from the master key file (a LAN's --run-key)
+    import json
+
+    from agentcomm.protocol.auth import FILE_FORMAT, RoleKeys
+    doc = json.dumps({"format": FILE_FORMAT, "master": m.hex(), "agents": 4})
+    assert RoleKeys.from_json(doc, want=OPERATOR).pairs == _keys(OPERATOR, m).pairs
+
+
+def test_a_set_checks_out_only_signed_by_the_runs_operator():
+    from agentcomm.protocol.auth import OPERATOR, AuthError, new_master
+    m = new_master()
+    proxy = _keys("proxy", m)
+    msg = _keys(OPERATOR, m).seal(KEY, "ctl/channel", _query())
+    assert proxy.open(KEY, "ctl/channel", msg) == OPERATOR
+    forged = _keys(OPERATOR, new_master()).seal(KEY, "ctl/channel", _query())
+    with pytest.raises(AuthError, match="bad tag"):
+        proxy.open(KEY, "ctl/channel", forged)
+    with pytest.raises(AuthError, match="unauthenticated"):
+        proxy.open(KEY, "ctl/channel", _query())
+    with pytest.raises(AuthError, match="may not publish"):  # an agent is no operator
+        _keys("agent-0", m).seal(KEY, "ctl/channel", _query())
+    # the proxy's answer is tagged for the operator, which checks it
+    reply = proxy.seal(KEY, "ctl/channel/reply", _query())
+    assert _keys(OPERATOR, m).open(KEY, "ctl/channel/reply", reply) == "proxy"
+
+
+def test_the_ledger_refuses_a_replayed_nonce_and_bad_values_take_nothing():
+    from agentcomm.protocol.live import ControlError, LiveControl, parse_request
+    from agentcomm.wire import RejectKind
+
+    def check(v):
+        live_settings(ChannelSettings(), v)
+
+    led = LiveControl()
+    with pytest.raises(SettingsError):
+        led.take({"loss": 2.0}, "a" * 16, 1, "operator", check)
+    assert led.changes == []
+    c = led.take({"loss": 0.5}, "b" * 16, 5, "operator", check)
+    assert (c.number, c.record(3, 17)["step"]) == (1, 17)
+    with pytest.raises(ControlError) as exc:
+        led.take({"loss": 0.5}, "b" * 16, 6, "operator", check)
+    assert exc.value.kind is RejectKind.REPLAY
+    led.take({"latency_ms": 80.0, "loss": 1.0}, "c" * 16, 7, "operator", check)
+    assert led.merged() == {"loss": 1.0, "latency_ms": 80.0}
+    assert led.from_start() == [(0, {"loss": 0.5}), (0, {"latency_ms": 80.0, "loss": 1.0})]
+    for body in ({"op": "drop"}, {"op": "set", "nonce": "x"},
+                 {"op": "set", "nonce": "n" * 16}, {"op": "get", "nonce": "n" * 16,
+                                                     "values": [1]}):
+        with pytest.raises(ControlError):
+            parse_request(body)
+    assert parse_request({"op": "set", "nonce": "n" * 16, "values": {"gemodel": [0.1, 0.5]}}
+                         )[2] == {"gemodel": (0.1, 0.5)}
+
+
+def test_a_recorded_change_is_what_replay_appends():
+    """The /agentcomm/control records of an episode, read back, are the schedule replay runs."""
+    from agentcomm.record.reader import Episode
+    ep = Episode(3, live=[(2, 0, {"latency_ms": 80.0}), (1, 17, {"loss": 1.0})])
+    assert ep.live_changes() == [(17, {"loss": 1.0}), (0, {"latency_ms": 80.0})]
+    s = with_live_changes(ChannelSettings(), ep.live_changes())
+    assert (s.at_step(16).loss, s.at_step(17).loss, s.at_step(3).latency_ms) == (0.0, 1.0, 80.0)
