@@ -139,8 +139,14 @@ class Supervisor:
             self.master, OPERATOR, self.peers).to_json()
         text = control_file_text(self.opts.run, connect, key)
         try:
-            private_dir(Path(path).parent)
-            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+            for attempt in (1, 2):  # another run may remove the directory when it empties it
+                private_dir(Path(path).parent)
+                try:
+                    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+                    break
+                except FileNotFoundError:
+                    if attempt == 2:
+                        raise
             with os.fdopen(fd, "w") as fh:
                 fh.write(text)
             os.chmod(path, 0o600)
@@ -154,6 +160,8 @@ class Supervisor:
         if path is not None:
             with contextlib.suppress(OSError):
                 os.unlink(path)
+            with contextlib.suppress(OSError):  # the directory too, once no run uses it
+                os.rmdir(Path(path).parent)
 
     def _key_pipe(self, role: str, ident: str) -> int:
         """A pipe's read end holding the role's key file (read once by the child)."""
