@@ -525,7 +525,7 @@ def _check_all(path: Path, rec: Recording, episodes: set[int] | None, as_json: b
              "recorded_method": c.method, "method": c.method, "mode": c.mode,
              "recorded": c.recorded_scores, "replayed": c.replayed_scores,
              "compared": c.compared, "differences": len(c.differences),
-             "first_difference": c.first(),
+             "first_difference": c.first(), "timing_flagged": c.timing_flagged,
              "match": c.ok if c.recorded_scores is not None or c.differences else None}
             for c in result.checks],
             "mismatches": len(result.failed), "unchecked": len(unchecked),
@@ -557,6 +557,13 @@ def _check_all(path: Path, rec: Recording, episodes: set[int] | None, as_json: b
         err.print(f"[bold red]{len(result.failed)} episodes differ from the recording[/]: "
                   + ", ".join(str(c.episode) for c in result.failed))
         err.print("[bold red]first record that disagrees:[/] " + escape(first))
+        host = [c.episode for c in result.failed if c.host_changed]
+        if host:
+            err.print(f"{len(host)} of them ({', '.join(map(str, host))}) differ only in "
+                      "their scores and were flagged by the run for timing (late copies or "
+                      "actions: the host, not the channel, changed them), which no replay "
+                      "reproduces; for exact replays use --clock lockstep, or a realtime run "
+                      "with fewer episodes at once (--concurrency) or a longer --step-ms")
         raise typer.Exit(1)
 
 

@@ -80,6 +80,14 @@ class EpisodeCheck:
     differences: list[Difference] = field(default_factory=list)
     recorded_scores: dict[str, float] | None = None
     replayed_scores: dict[str, float] = field(default_factory=dict)
+    #: The run itself flagged the episode's timing (realtime: late copies or actions, overrun
+    #: steps): the host changed what the agents got when, which no replay can reproduce.
+    timing_flagged: bool = False
+
+    @property
+    def host_changed(self) -> bool:
+        """Only the scores differ, and the run had flagged the episode's timing."""
+        return self.timing_flagged and not self.differences and self.scores_match is False
 
     @property
     def scores_match(self) -> bool | None:
@@ -239,7 +247,9 @@ def _traced(rec: Recording, g, ids: list[int]) -> list[EpisodeCheck]:
         out.append(EpisodeCheck(e, sub.seeds[j], sub.settings[j].label(), g.recorded_method,
                                 "trace", compared={"tx": len(ep.tx)},
                                 recorded_scores=_scores(ep),
-                                replayed_scores={k: float(v[j]) for k, v in res.scores.items()}))
+                                replayed_scores={k: float(v[j]) for k, v in res.scores.items()},
+                                timing_flagged=bool(((ep.end or {}).get("result") or {})
+                                                    .get("timing_flagged"))))
     return out
 
 

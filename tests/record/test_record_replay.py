@@ -310,3 +310,21 @@ def test_replay_checks_runs_of_every_channel_model(tmp_path, channel):
     assert all(e["match"] for e in doc["episodes"]) and len(doc["episodes"]) == 2
     assert all(e["compared"]["tx"] == 200 for e in doc["episodes"])
     check_file(path)  # the channel settings still decode in Foxglove
+
+
+def test_a_timing_flagged_realtime_episode_is_explained_not_excused() -> None:
+    """A realtime episode the run flagged for timing may differ in its scores only: replay
+    still fails it (exit 1) but says the host changed it; any record difference, or no
+    flag, is never explained away."""
+    from agentcomm.record.verify import Difference, EpisodeCheck
+
+    def check(flagged: bool, recorded: float, diffs=()) -> EpisodeCheck:
+        return EpisodeCheck(0, 42, "clean", "full", "trace", {"tx": 200}, list(diffs),
+                            {"performance": recorded}, {"performance": 45.0},
+                            timing_flagged=flagged)
+
+    assert check(True, 40.0).host_changed and not check(True, 40.0).ok
+    assert not check(False, 40.0).host_changed          # unflagged: a plain mismatch
+    assert not check(True, 45.0).host_changed and check(True, 45.0).ok
+    diff = Difference(0, "/agentcomm/rx", {"step": 3}, {"delivered": 1}, None)
+    assert not check(True, 40.0, [diff]).host_changed    # a record differs: not the host
