@@ -1,111 +1,175 @@
 """Runtime of the whole published sweep (SPEC.md §7): 5 methods x 3 tasks x 6 dimensions x 11
 levels x 30 episodes = 29 700 episodes, through :func:`agentcomm.bench.sweep.run_bench`, exactly
-as ``agentcomm bench --task all --method all --sweep all`` runs it.
+as ``agentcomm bench --task all --method all --sweep all`` runs it, against a baseline revision
+in the same run.
 
-Run on one core, as the published figure (about 3.5 minutes on one core) was measured::
+Run on one core with one BLAS thread, as issue 14's target (3 s) is stated::
 
-    taskset -c 0 .venv/bin/python benchmarks/sweep_speed.py
+    OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 taskset -c 1 .venv/bin/python benchmarks/sweep_speed.py
 
-Prints wall and CPU seconds, episodes per second, and the time per task and per dimension.
-The per-task and per-dimension split comes from timing every batch the sweep runs inside the
-one whole-sweep run (no extra runs): a batch's time is shared among the dimensions of its
-episodes in proportion to their number.  Level-0 (clean) episodes are run once for all
-dimensions and silent methods run only clean episodes (the sweep's deduplication), so they are
-shown on a line of their own.  Not a test: nothing is asserted.
+The machine is shared, so only ratios measured in one run mean anything: every round runs the
+sweep once with the baseline's code (``git archive`` of ``--baseline``, default the revision
+before issue 14's speed work) and once with this tree's, each in a fresh child process,
+alternating, and the fastest CPU time of each is compared.  Each child also hashes all 29 700
+result rows: the two digests must be equal (a speed-up changes no result).  With
+``AGENTCOMM_NUMBA=0`` in the environment this tree runs its pure-numpy path.
+
+``--breakdown`` instead times this tree alone, split per task, dimension and method (a batch's
+time is shared among the dimensions of its episodes in proportion to their number).  Not a
+test: nothing is asserted but the equality of the digests.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import os
 import platform
+import subprocess
+import sys
+import tempfile
 import time
 from collections import defaultdict
+from dataclasses import astuple
+from pathlib import Path
 
-import numpy as np
-
-import agentcomm.bench.sweep as sweep
-from agentcomm import __version__
-from agentcomm.bench.conditions import ALL_DIMENSIONS, ALL_METHODS, ALL_TASKS, BenchSettings
-from agentcomm.settings import DIMENSIONS
+#: The code before issue 14's in-process speed work (deliverable 5): "today's code".
+BASELINE = "262038c"
+ROOT = Path(__file__).resolve().parent.parent
 
 
-def _dimension_of(channel) -> str:
-    active = {k for k in channel.active() if k != "step_ms"}
-    if not active:
-        return "clean (level 0, shared)"
-    for name, d in DIMENSIONS.items():
-        if active == {d.field}:
-            return name
-    return "+".join(sorted(active))
+def _settings(episodes: int):
+    from agentcomm.bench.conditions import ALL_DIMENSIONS, ALL_METHODS, ALL_TASKS, BenchSettings
+
+    return BenchSettings(tasks=ALL_TASKS, methods=ALL_METHODS, sweep=ALL_DIMENSIONS,
+                         episodes=episodes)
+
+
+def child(episodes: int) -> None:
+    """One sweep in this process; prints one JSON line (CPU, wall, digest of every row)."""
+    import agentcomm
+    from agentcomm.bench.sweep import run_bench
+
+    settings = _settings(episodes)
+    w0, c0 = time.perf_counter(), time.process_time()
+    res = run_bench(settings)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    h = hashlib.sha256()
+    for r in res.episodes:
+        h.update(repr(astuple(r)).encode())
+    print(json.dumps({"cpu": cpu, "wall": wall, "digest": h.hexdigest(),
+                      "rows": len(res.episodes), "unique": res.unique_episodes,
+                      "batches": res.batches, "where": str(Path(agentcomm.__file__).parent)}))
+
+
+def _run_child(path: Path, episodes: int) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(path)}
+    out = subprocess.run([sys.executable, __file__, "--child", "--episodes", str(episodes)],
+                         env=env, capture_output=True, text=True, timeout=1800, check=False)
+    if out.returncode:
+        raise SystemExit(f"sweep child for {path} failed:\n{out.stderr[-2000:]}")
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    if Path(res["where"]) != path / "agentcomm":  # the baseline must not import this tree
+        raise SystemExit(f"child imported agentcomm from {res['where']}, not {path}")
+    return res
+
+
+def compare(args: argparse.Namespace) -> None:
+    with tempfile.TemporaryDirectory(prefix="sweep-baseline-") as tmp:
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", args.baseline, "agentcomm"],
+                                 capture_output=True, check=False)
+        if archive.returncode:
+            raise SystemExit(f"cannot read revision {args.baseline!r}: "
+                             f"{archive.stderr.decode().strip()}")
+        subprocess.run(["tar", "-x", "-C", tmp], input=archive.stdout, check=True)
+        paths = {"baseline": Path(tmp), "this tree": ROOT}
+        runs: dict[str, list[dict]] = {k: [] for k in paths}
+        for i in range(args.repeat):
+            for name, path in paths.items():
+                r = _run_child(path, args.episodes)
+                runs[name].append(r)
+                print(f"round {i + 1}: {name:<9} {r['cpu']:6.2f} s CPU  {r['wall']:6.2f} s wall",
+                      flush=True)
+    base, new = (min(runs[k], key=lambda r: r["cpu"]) for k in paths)
+    affinity = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else "?"
+    import numpy as np
+
+    numba = os.environ.get("AGENTCOMM_NUMBA", "auto")
+    print(f"\nPython {platform.python_version()}, numpy {np.__version__}, {affinity} core(s) "
+          f"available, OMP/BLAS threads {os.environ.get('OMP_NUM_THREADS', 'default')}, "
+          f"AGENTCOMM_NUMBA={numba}")
+    print(f"sweep: {new['rows']} episodes ({new['unique']} unique after deduplication, "
+          f"{new['batches']} batches), fastest of {args.repeat} round(s) each")
+    print(f"baseline {args.baseline}: {base['cpu']:6.2f} s CPU ({base['wall']:.2f} s wall)")
+    print(f"this tree:      {new['cpu']:6.2f} s CPU ({new['wall']:.2f} s wall), "
+          f"{new['rows'] / new['cpu']:,.0f} episodes per CPU second")
+    print(f"speed-up: {base['cpu'] / new['cpu']:.2f}x (CPU time ratio, same run)")
+    same = {r["digest"] for rs in runs.values() for r in rs}
+    print(f"results identical to the baseline: {'yes' if len(same) == 1 else 'NO'} "
+          f"(sha256 of all rows {new['digest'][:16]})")
+    if len(same) != 1:
+        raise SystemExit(1)
+
+
+def breakdown(args: argparse.Namespace) -> None:
+    import agentcomm.bench.sweep as sweep
+    from agentcomm.settings import DIMENSIONS
+
+    def dimension_of(channel) -> str:
+        active = {k for k in channel.active() if k != "step_ms"}
+        if not active:
+            return "clean (level 0, shared)"
+        for name, d in DIMENSIONS.items():
+            if active == {d.field}:
+                return name
+        return "+".join(sorted(active))
+
+    settings = _settings(args.episodes)
+    acc: dict[str, dict[str, float]] = {"task": defaultdict(float), "dimension":
+                                        defaultdict(float), "method": defaultdict(float)}
+    real_run_batch = sweep.run_batch
+
+    def timed_run_batch(task, method, channels, seeds, **kw):
+        t0 = time.process_time()
+        res = real_run_batch(task, method, channels, seeds, **kw)
+        dt = time.process_time() - t0
+        acc["task"][task.name] += dt
+        acc["method"][method.name] += dt
+        dims = [dimension_of(c) for c in channels]
+        for d in set(dims):
+            acc["dimension"][d] += dt * dims.count(d) / len(dims)
+        return res
+
+    sweep.run_batch = timed_run_batch
+    try:
+        c0 = time.process_time()
+        sweep.run_bench(settings)
+        cpu = time.process_time() - c0
+    finally:
+        sweep.run_batch = real_run_batch
+    batch_total = sum(acc["task"].values())
+    print(f"total: {cpu:.2f} s CPU ({cpu - batch_total:.2f} s outside batches)")
+    for kind, values in acc.items():
+        print(f"\nCPU time per {kind}:")
+        for k, v in sorted(values.items(), key=lambda kv: -kv[1]):
+            print(f"  {k:<24} {v:7.2f} s  {100 * v / batch_total:5.1f} %")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--episodes", type=int, default=30, help="episodes per condition (30)")
-    ap.add_argument("--repeat", type=int, default=1, help="run the sweep this many times and "
-                    "report the fastest")
+    ap.add_argument("--repeat", type=int, default=2, help="rounds of baseline + this tree")
+    ap.add_argument("--baseline", default=BASELINE, help=f"git revision ({BASELINE})")
+    ap.add_argument("--breakdown", action="store_true", help="time this tree alone, per part")
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
-
-    settings = BenchSettings(tasks=ALL_TASKS, methods=ALL_METHODS, sweep=ALL_DIMENSIONS,
-                             episodes=args.episodes)
-    n = (len(settings.tasks) * len(settings.methods) * len(settings.conditions())
-         * settings.episodes)
-
-    per_task: dict[str, float] = defaultdict(float)
-    per_dim: dict[str, float] = defaultdict(float)
-    per_method: dict[str, float] = defaultdict(float)
-    real_run_batch = sweep.run_batch
-
-    def timed_run_batch(task, method, channels, seeds, **kw):
-        t0 = time.perf_counter()
-        res = real_run_batch(task, method, channels, seeds, **kw)
-        dt = time.perf_counter() - t0
-        per_task[task.name] += dt
-        per_method[method.name] += dt
-        dims = [_dimension_of(c) for c in channels]
-        for d in set(dims):
-            per_dim[d] += dt * dims.count(d) / len(dims)
-        return res
-
-    best = None
-    sweep.run_batch = timed_run_batch
-    try:
-        for _ in range(args.repeat):
-            for acc in (per_task, per_dim, per_method):
-                acc.clear()
-            w0, c0 = time.perf_counter(), time.process_time()
-            res = sweep.run_bench(settings)
-            wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-            if best is None or wall < best[0]:
-                best = (wall, cpu, res, dict(per_task), dict(per_dim), dict(per_method))
-    finally:
-        sweep.run_batch = real_run_batch
-
-    wall, cpu, res, tasks, dims, methods = best
-    assert len(res.episodes) == n
-    affinity = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else "?"
-    print(f"agentcomm {__version__}, Python {platform.python_version()}, numpy "
-          f"{np.__version__}, {affinity} core(s) available to this process")
-    print(f"sweep: {len(settings.methods)} methods x {len(settings.tasks)} tasks x "
-          f"{len(settings.sweep)} dimensions x 11 levels x {settings.episodes} episodes = "
-          f"{n} episodes ({res.unique_episodes} unique after deduplication, "
-          f"{res.batches} batches)")
-    print(f"total: {wall:.2f} s wall, {cpu:.2f} s CPU, {n / wall:,.0f} episodes/s "
-          f"(published: about 210 s on one core)")
-    batch_total = sum(tasks.values())
-    print(f"\ntime per task (batch time; {wall - batch_total:.2f} s outside batches):")
-    for t in settings.tasks:
-        v = tasks.get(t, 0.0)
-        print(f"  {t:<8} {v:7.2f} s  {100 * v / batch_total:5.1f} %")
-    print("\ntime per dimension (batch time shared by episode count):")
-    for d in [*settings.sweep, *sorted(set(dims) - set(settings.sweep))]:
-        v = dims.get(d, 0.0)
-        print(f"  {d:<24} {v:7.2f} s  {100 * v / batch_total:5.1f} %")
-    print("\ntime per method:")
-    for m in settings.methods:
-        v = methods.get(m, 0.0)
-        print(f"  {m:<10} {v:7.2f} s  {100 * v / batch_total:5.1f} %")
+    if args.child:
+        child(args.episodes)
+    elif args.breakdown:
+        breakdown(args)
+    else:
+        compare(args)
 
 
 if __name__ == "__main__":
