@@ -221,8 +221,11 @@ def _groups(keys: list[tuple]) -> list[list[int]]:
     """Indices of unique episodes grouped by which impairments are active (clean episodes join
     the largest group: a clean episode costs the same in any batch)."""
     by: dict[frozenset, list[int]] = defaultdict(list)
+    active: dict[ChannelSettings, frozenset] = {}  # a few channels, each with many seeds
     for i, (ch, _) in enumerate(keys):
-        by[frozenset(k for k in ch.active() if k != "step_ms")].append(i)
+        if ch not in active:
+            active[ch] = frozenset(k for k in ch.active() if k != "step_ms")
+        by[active[ch]].append(i)
     clean = by.pop(frozenset(), [])
     groups = sorted(by.values(), key=len, reverse=True)
     if groups:

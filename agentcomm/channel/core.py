@@ -22,6 +22,7 @@ import numpy as np
 from agentcomm.channel import biterror, conflict, contention, loss, queue, rules
 from agentcomm.channel import delay as delays
 from agentcomm.core import Inbox, Outgoing, Topology
+from agentcomm.rows import copy_rows
 from agentcomm.settings import ChannelSettings
 from agentcomm.wire import wire_sizes
 
@@ -218,6 +219,11 @@ class Channel:
         self.handed_at = np.full((e, L), -1, dtype=np.int64)
         self.handed_step = np.full((e, L), -1, dtype=np.int64)
         self.handed_copy = np.zeros((e, L), dtype=np.int64)
+        self._size_table: np.ndarray | None = None
+        # Arrivals by step, filled at transmit and read by ``deliver`` (see ``_note_arrivals``).
+        # Duplicates arrive as second instances of a slot: those batches scan the window.
+        self._due_on = self.dup_arrival is None
+        self._due: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.load = Load(np.zeros(e, np.int64), np.zeros(e, np.int64), np.zeros(e, np.int64))
 
     # ------------------------------------------------------------------------------------------
@@ -280,6 +286,8 @@ class Channel:
         ok = reason == rules.IN_FLIGHT
         arrival = np.where(ok, t + self.delay[:, :, t] + extra, -1)
         self.arrival[:, :, t] = arrival
+        if self._due_on:  # (a copy later than max_delay would never be in the window)
+            self._note_arrivals(t, ok & (arrival <= t + self.max_delay), arrival)
         if self.dup_arrival is not None:  # the network's second instance of a passed copy
             passed = sent & ~squeezed & self._dup_made[:, :, t]
             self.dup_arrival[:, :, t] = np.where(passed, t + self._dup_delay[:, :, t], -1)
@@ -296,7 +304,7 @@ class Channel:
 
         self.load.messages += sent.sum(axis=(1, 2))
         self.load.payload_bits += (n * bits).sum(axis=(1, 2))
-        self.load.wire_bytes += np.where(sent, wire_sizes(n, bits), 0).sum(axis=(1, 2))
+        self.load.wire_bytes += np.where(sent, self._wire_sizes(n, bits), 0).sum(axis=(1, 2))
         return Transmission(reason, kept, arrival, n, bits)
 
     # ------------------------------------------------------------------------------------------
@@ -307,22 +315,10 @@ class Channel:
         older ones are superseded.  Under stale memory (D5) only refresh steps let arrivals
         through and remember them; other steps hand the remembered copy again (stale repeat).
         """
-        lo = max(0, t - self.max_delay)
-        window = self.arrival[:, :, lo : t + 1]           # (E, L, W, C)
-        hit = window == t
-        arrived = hit.sum(axis=(-1, -2))
-        if self.dup_arrival is not None:  # both instances of a copy count as arrivals
-            dup_hit = self.dup_arrival[:, :, lo : t + 1] == t
-            arrived = arrived + dup_hit.sum(axis=(-1, -2))
-            hit = hit | dup_hit
-        any_c = hit.any(axis=-1)                           # (E, L, W)
-        present = any_c.any(axis=-1)
-        w = any_c.shape[-1]
-        s_idx = w - 1 - np.argmax(any_c[..., ::-1], axis=-1)
-        c_idx = np.argmax(np.take_along_axis(hit, s_idx[..., None, None], axis=2)[..., 0, :],
-                          axis=-1)
-        send_step = np.where(present, lo + s_idx, -1)
-        copy = np.where(present, c_idx, 0)
+        if self._due_on:
+            present, send_step, copy, arrived = self._take_arrivals(t)
+        else:
+            present, send_step, copy, arrived = self._scan_arrivals(t)
         stale = np.zeros_like(present)
         discarded = arrived - present.astype(np.int64)
 
@@ -334,7 +330,7 @@ class Channel:
             refresh = rules.is_refresh(t, self.phase, self.params.stale_period[:, None])
             update = refresh & present
             if update.any():
-                self.mem_content[update] = content[update]
+                copy_rows(self.mem_content, content, update)
             self.mem_step = np.where(update, send_step, self.mem_step)
             self.mem_copy = np.where(update, copy, self.mem_copy)
             self.mem_kept = np.where(update, kept, self.mem_kept)
@@ -349,12 +345,68 @@ class Channel:
             copy = np.where(fresh, copy, np.where(repeat, self.mem_copy, 0))
             kept = np.where(fresh, kept, np.where(repeat, self.mem_kept, 0))
             # Row-wise: fresh rows keep what arrived, the others get the memory or nothing.
-            content[repeat] = self.mem_content[repeat]
+            copy_rows(content, self.mem_content, repeat)
             content[~fresh & ~repeat] = 0.0
             stale = repeat
         if self.conflict_on:
             content = self._conflict(content, present, kept, np.maximum(send_step, 0), copy)
         return Delivery(present, send_step, copy, stale, kept, arrived, discarded, content)
+
+    def _scan_arrivals(self, t: int):
+        """(present, send_step, copy, arrived) per link at ``t`` from the window of arrival
+        steps of every copy that can still be due: the newest copy due now wins."""
+        lo = max(0, t - self.max_delay)
+        window = self.arrival[:, :, lo : t + 1]           # (E, L, W, C)
+        hit = window == t
+        arrived = hit.sum(axis=(-1, -2))
+        if self.dup_arrival is not None:  # both instances of a copy count as arrivals
+            dup_hit = self.dup_arrival[:, :, lo : t + 1] == t
+            arrived = arrived + dup_hit.sum(axis=(-1, -2))
+            hit = hit | dup_hit
+        any_c = hit.any(axis=-1)                           # (E, L, W)
+        present = any_c.any(axis=-1)
+        w = any_c.shape[-1]
+        s_idx = w - 1 - np.argmax(any_c[..., ::-1], axis=-1)
+        c_idx = np.argmax(np.take_along_axis(hit, s_idx[..., None, None], axis=2)[..., 0, :],
+                          axis=-1)
+        return present, np.where(present, lo + s_idx, -1), np.where(present, c_idx, 0), arrived
+
+    def _note_arrivals(self, t: int, ok: np.ndarray, arrival: np.ndarray) -> None:
+        """Count this step's copies at their arrival steps and make each the newest there.
+
+        A ring of ``depth`` arrival steps per link: the copies pending at step ``t`` arrive at
+        ``t .. t + max_delay``, distinct modulo ``depth``.  A copy sent now has the latest
+        send step of any copy noted so far, so it replaces the newest of its arrival step;
+        of this step's copies the lowest index is written last and wins.  This is what
+        :meth:`_scan_arrivals` finds, without scanning the window every step.
+        """
+        if self._due is None:
+            shape = (self.depth,) + ok.shape[:2]
+            self._due = (np.zeros(shape, np.int64), np.full(shape, -1, np.int64),
+                         np.zeros(shape, np.int64))
+        count, step, copy = self._due
+        slot = np.where(ok, arrival, 0) % self.depth
+        for c in range(ok.shape[-1] - 1, -1, -1):
+            ei, li = np.nonzero(ok[..., c])
+            if ei.size:
+                si = slot[ei, li, c]
+                count[si, ei, li] += 1  # (ei, li) are distinct: no index repeats
+                step[si, ei, li] = t
+                copy[si, ei, li] = c
+
+    def _take_arrivals(self, t: int):
+        """(present, send_step, copy, arrived) per link at ``t`` from the noted arrivals; the
+        slot is emptied for the arrival step ``t + depth``."""
+        if self._due is None:  # nothing was ever transmitted
+            e, L = len(self.seeds), len(self.links)
+            zero = np.zeros((e, L), np.int64)
+            return zero.astype(bool), np.full((e, L), -1, np.int64), zero, zero.copy()
+        count, step, copy = self._due
+        s = t % self.depth
+        arrived = count[s].copy()
+        count[s] = 0
+        present = arrived > 0
+        return present, np.where(present, step[s], -1), np.where(present, copy[s], 0), arrived
 
     def _bit_errors_at_send(self, t, reason, kept, bits):
         """Reject copies whose header or framing took a flip; remember payload-only flips."""
@@ -384,6 +436,23 @@ class Channel:
         content = content.copy()
         content[ei, li] = biterror.corrupt_rows(content[ei, li], k, b, pos)
         return content
+
+    def _wire_sizes(self, n: np.ndarray, bits: np.ndarray) -> np.ndarray:
+        """:func:`agentcomm.wire.wire_sizes` by table lookup: a step's copies have at most
+        ``dim`` elements at 0, 4 or 32 bits, and the table is made by ``wire_sizes`` itself.
+        Anything outside the table goes to ``wire_sizes``, which raises as it always did."""
+        if self._size_table is None:
+            table = np.full((33, self.dim + 1), -1, dtype=np.int64)
+            for b in (4, 32):
+                table[b] = wire_sizes(np.arange(self.dim + 1), b)
+            table[0, 0] = wire_sizes(0, 0)
+            self._size_table = table
+        if (n.size and n.min() >= 0 and n.max() <= self.dim and bits.min() >= 0
+                and bits.max() <= 32):
+            sizes = self._size_table[bits, n]
+            if sizes.min() >= 0:
+                return sizes
+        return wire_sizes(n, bits)
 
     # -- per copy (the realtime proxy) ---------------------------------------------------------
     def release(self, e: int, link: int, t: int, send_step: int, copy: int,
@@ -478,21 +547,30 @@ class Channel:
             content = self._current.copy()
             if not present.all():
                 content[~present] = 0.0
-            short = present & (kept < self.dim)
-            if short.any():
-                ei, li = np.nonzero(short)
-                content[ei, li] *= np.arange(self.dim)[None, :] < kept[ei, li][:, None]
+            self._truncate(content, present, kept)
             return content
         m = self.topology.n_messages
         slot = np.maximum(send_step, 0) % self.depth
         row = (slot * e + np.arange(e)[:, None]) * m + self.link_message[None, :]
         row = np.where(present, row, self._zero_row)
         content = self._ring.take(row, axis=0)
-        short = present & (kept < self.dim)
-        if short.any():
-            ei, li = np.nonzero(short)
-            content[ei, li] *= np.arange(self.dim)[None, :] < kept[ei, li][:, None]
+        self._truncate(content, present, kept)
         return content
+
+    def _truncate(self, content: np.ndarray, present: np.ndarray, kept: np.ndarray) -> None:
+        """Elements past ``kept`` of the handed rows multiplied by zero, in place (D3 and the
+        budget keep a prefix).  Rows are grouped by their kept count, which takes few values
+        per batch, so only the dropped tails are touched."""
+        short = present & (kept < self.dim)
+        if not short.any():
+            return
+        rows = np.flatnonzero(short)
+        k = kept.reshape(-1)[rows]
+        flat = content.reshape(-1, self.dim)
+        order = np.argsort(k, kind="stable")
+        values, starts = np.unique(k[order], return_index=True)
+        for v, group in zip(values, np.split(rows[order], starts[1:]), strict=True):
+            flat[group, v:] *= np.float32(0)
 
     def _conflict(self, content, present, kept, send_step, copy):
         """D6 on the handed copies.  Draws depend on the copy's identity (link, send step,

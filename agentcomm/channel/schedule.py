@@ -186,6 +186,7 @@ def _share_state(segments: list[Channel], e: int, topology: Topology, n_steps: i
             setattr(s, name, value)
         s.max_delay, s.depth, s._direct, s._zero_row = max_delay, depth, direct, depth * e * m
         s.stale_on = s.stale_on or stale
+        s._due_on = False  # arrivals noted per segment would not be shared: scan the window
         s._ber_on = ber
         if s.dup_arrival is not None and not hasattr(s, "_dup_made"):
             s._dup_made, s._dup_delay = np.zeros(shape, bool), np.zeros(shape, np.int64)

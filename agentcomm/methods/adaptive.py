@@ -38,6 +38,7 @@ import numpy as np
 
 from agentcomm.core import EncodeContext, Inbox, Method, Outgoing
 from agentcomm.methods.base import F32_BITS, Q4_BITS
+from agentcomm.rows import copy_rows
 from agentcomm.settings import FULL_PAYLOAD_BITS
 from agentcomm.wire import age as serial_age
 from agentcomm.wire import quantize4, serial_newer
@@ -128,7 +129,7 @@ class AdaptiveComm(Method):
             churn = state.churn[seen]
             state.churn[seen] = (1 - EWMA) * churn + EWMA * changed
         if newer.any():
-            state.content[newer] = inbox.content[newer]
+            copy_rows(state.content, inbox.content, newer)
         state.stamp = np.where(newer, inbox.stamp, state.stamp)
         state.has = state.has | newer
         if state.content.shape[2] == 1:

@@ -9,6 +9,7 @@ import numpy as np
 
 from agentcomm.core import EncodeContext, Inbox, Method, Outgoing
 from agentcomm.methods.base import F32_BITS
+from agentcomm.rows import copy_rows
 from agentcomm.wire import age as serial_age
 from agentcomm.wire import serial_newer
 
@@ -69,7 +70,7 @@ class ResilientComm(Method):
         # A copy replaces the entry only if its timestamp is newer (RFC 1982 on 16 bits).
         newer = inbox.present & (~state.has | serial_newer(inbox.stamp, state.stamp))
         if newer.any():
-            state.content[newer] = inbox.content[newer]
+            copy_rows(state.content, inbox.content, newer)
         state.stamp = np.where(newer, inbox.stamp, state.stamp)
         state.has = state.has | newer
         tau = serial_age(step % 65536, state.stamp).astype(np.float64)

@@ -1,0 +1,26 @@
+"""Row operations of the in-process hot loop that numpy's boolean indexing does slowly.
+
+A sweep step copies (episodes x links x 400) float32 vectors between the channel's ring, its
+stale memory and the methods' buffers under a row mask; ``a[mask] = b[mask]`` gathers the
+selected rows into a temporary and scatters them back, and is the same work when every row is
+selected (the common case).  Pure: no I/O, no state.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def copy_rows(dst: np.ndarray, src: np.ndarray, mask: np.ndarray) -> None:
+    """``dst[mask] = src[mask]`` over the leading axes of ``mask``, in place, cheaper: a plain
+    copy when every row is selected, one gather and scatter of flat row indices otherwise."""
+    if mask.all():
+        dst[...] = src
+        return
+    if not dst.flags.c_contiguous:  # a reshape would copy: write through the mask instead
+        dst[mask] = src[mask]
+        return
+    rows = np.flatnonzero(mask)
+    if rows.size:
+        tail = dst.shape[mask.ndim:]
+        dst.reshape((-1,) + tail)[rows] = src.reshape((-1,) + tail)[rows]
