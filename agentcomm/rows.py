@@ -24,3 +24,17 @@ def copy_rows(dst: np.ndarray, src: np.ndarray, mask: np.ndarray) -> None:
     if rows.size:
         tail = dst.shape[mask.ndim:]
         dst.reshape((-1,) + tail)[rows] = src.reshape((-1,) + tail)[rows]
+
+
+def weighted_max(w: np.ndarray, content: np.ndarray) -> np.ndarray:
+    """``(w[..., None] * content).max(axis=2)`` for (E, R, K) weights and (E, R, K, D) rows,
+    one sender at a time: the same products and the same maxima in the same order, without
+    the (E, R, K, D) temporary."""
+    if content.shape[2] == 0:
+        return (w[..., None] * content).max(axis=2)  # numpy's error for an empty reduction
+    out = w[:, :, 0, None] * content[:, :, 0]
+    tmp = np.empty_like(out)
+    for k in range(1, content.shape[2]):
+        np.multiply(w[:, :, k, None], content[:, :, k], out=tmp)
+        np.maximum(out, tmp, out=out)
+    return out

@@ -380,19 +380,22 @@ class Channel:
         of this step's copies the lowest index is written last and wins.  This is what
         :meth:`_scan_arrivals` finds, without scanning the window every step.
         """
+        el = ok.shape[0] * ok.shape[1]
         if self._due is None:
-            shape = (self.depth,) + ok.shape[:2]
+            # One slot more than ``depth``: copies not in flight are written there, never read.
+            shape = (self.depth + 1,) + ok.shape[:2]
             self._due = (np.zeros(shape, np.int64), np.full(shape, -1, np.int64),
                          np.zeros(shape, np.int64))
-        count, step, copy = self._due
-        slot = np.where(ok, arrival, 0) % self.depth
+            self._due_base = np.arange(el).reshape(ok.shape[:2])
+        count, step, copy = (a.reshape(-1) for a in self._due)
+        # Flat (slot, episode, link) index per copy; (episode, link) are distinct within one
+        # copy index, so no index repeats in one assignment.
+        flat = np.where(ok, arrival % self.depth, self.depth) * el + self._due_base[..., None]
         for c in range(ok.shape[-1] - 1, -1, -1):
-            ei, li = np.nonzero(ok[..., c])
-            if ei.size:
-                si = slot[ei, li, c]
-                count[si, ei, li] += 1  # (ei, li) are distinct: no index repeats
-                step[si, ei, li] = t
-                copy[si, ei, li] = c
+            idx = flat[..., c]
+            count[idx] += 1
+            step[idx] = t
+            copy[idx] = c
 
     def _take_arrivals(self, t: int):
         """(present, send_step, copy, arrived) per link at ``t`` from the noted arrivals; the

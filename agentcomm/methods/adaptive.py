@@ -38,7 +38,7 @@ import numpy as np
 
 from agentcomm.core import EncodeContext, Inbox, Method, Outgoing
 from agentcomm.methods.base import F32_BITS, Q4_BITS
-from agentcomm.rows import copy_rows
+from agentcomm.rows import copy_rows, weighted_max
 from agentcomm.settings import FULL_PAYLOAD_BITS
 from agentcomm.wire import age as serial_age
 from agentcomm.wire import quantize4, serial_newer
@@ -140,4 +140,4 @@ class AdaptiveComm(Method):
         rel = (tau - np.where(np.isinf(tau_min), 0, tau_min)) / np.maximum(state.gap, 1.0)
         lam = self.lam * np.minimum(1.0, state.churn / self.churn_ref)
         w = np.where(live, np.exp(-lam * rel), 0.0).astype(np.float32)
-        return (w[..., None] * state.content).max(axis=2)
+        return weighted_max(w, state.content)

@@ -9,7 +9,7 @@ import numpy as np
 
 from agentcomm.core import EncodeContext, Inbox, Method, Outgoing
 from agentcomm.methods.base import F32_BITS
-from agentcomm.rows import copy_rows
+from agentcomm.rows import copy_rows, weighted_max
 from agentcomm.wire import age as serial_age
 from agentcomm.wire import serial_newer
 
@@ -87,4 +87,4 @@ class ResilientComm(Method):
         tau_min = np.where(live, tau, np.inf).min(axis=-1, keepdims=True)
         rel = np.where(live, np.exp(-self.lam * (tau - np.where(np.isinf(tau_min), 0, tau_min))),
                        0.0).astype(np.float32)
-        return (rel[..., None] * state.content).max(axis=2)
+        return weighted_max(rel, state.content)

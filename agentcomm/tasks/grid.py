@@ -59,17 +59,21 @@ def decode_directive(received: np.ndarray, seeds: np.ndarray, agents: np.ndarray
     cell order.  Ties are rare (conflicting evidence makes them), so only rows that may have
     one are examined.
     """
-    target = received.argmax(axis=-1)
-    peak = np.take_along_axis(received, target[..., None], axis=-1)[..., 0]
+    d = received.shape[-1]
+    flat = received.reshape(-1, d)  # (a view: the received views are contiguous)
+    target = flat.argmax(axis=-1)
+    # The peak by one flat take (take_along_axis builds index grids first).
+    peak = flat.reshape(-1).take(np.arange(0, flat.size, d) + target)
+    target, peak = target.reshape(received.shape[:-1]), peak.reshape(received.shape[:-1])
     # Vectors are in [0, 1]: a row whose sum is its peak has one non-zero element and no tie.
     # Row sums by a matrix product (BLAS: ~2x np.sum).  Rounding cannot hide a tie: a tie makes
     # the sum at least twice the peak.
-    d = received.shape[-1]
-    sums = (received.reshape(-1, d) @ np.ones(d, dtype=received.dtype)).reshape(peak.shape)
+    sums = (flat @ np.ones(d, dtype=received.dtype)).reshape(peak.shape)
     maybe = (sums > peak) & (peak >= DIRECTIVE_THRESHOLD)
     if maybe.any():
         ei, ai = np.nonzero(maybe)
-        r, c = np.divmod(np.flatnonzero(received[ei, ai] == peak[ei, ai][:, None]), d)
+        rows = flat.take(np.flatnonzero(maybe), axis=0)
+        r, c = np.divmod(np.flatnonzero(rows == peak[ei, ai][:, None]), d)
         count = np.bincount(r, minlength=len(ei))
         k = integers(count, np.asarray(seeds, np.uint64)[ei], P_TIE,
                      np.asarray(agents, np.uint64)[ai], step)
