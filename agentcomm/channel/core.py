@@ -323,7 +323,10 @@ class Channel:
         discarded = arrived - present.astype(np.int64)
 
         kept = np.where(present, self._kept_flat.take(self._copy_index(send_step, copy)), 0)
-        content = self._content(present, send_step, kept)
+        # D6 alone writes a new array (rules.apply_conflict): the copy of this step's vectors
+        # is made only if it turns out nothing was corrupted.
+        borrow = self.conflict_on and not self.stale_on and not self._ber_on
+        content = self._content(present, send_step, kept, borrow=borrow)
         if self._ber_on:
             content = self._bit_errors_at_delivery(content, present, send_step, copy, kept)
         if self.stale_on:
@@ -350,6 +353,8 @@ class Channel:
             stale = repeat
         if self.conflict_on:
             content = self._conflict(content, present, kept, np.maximum(send_step, 0), copy)
+            if content is self._current:  # borrowed and untouched: never hand it out
+                content = content.copy()
         return Delivery(present, send_step, copy, stale, kept, arrived, discarded, content)
 
     def _scan_arrivals(self, t: int):
@@ -541,10 +546,14 @@ class Channel:
         base = (np.arange(e)[:, None] * L + np.arange(L)[None, :]) * self.n_steps
         return (base + np.maximum(send_step, 0)) * self.copies + copy
 
-    def _content(self, present, send_step, kept) -> np.ndarray:
+    def _content(self, present, send_step, kept, borrow: bool = False) -> np.ndarray:
         """Gather the handed copies' vectors with one ``take`` (the hot path of a sweep): rows
-        with nothing handed point at a zero row, and only truncated rows are masked."""
+        with nothing handed point at a zero row, and only truncated rows are masked.  With
+        ``borrow``, this step's vectors themselves when they are handed unchanged (the caller
+        copies them unless it replaces them)."""
         e, L = present.shape
+        if self._direct and borrow and present.all() and not (kept < self.dim).any():
+            return self._current
         if self._direct:
             # A copy, then whole rows zeroed: far cheaper than a broadcast multiply or where.
             content = self._current.copy()
