@@ -11,8 +11,7 @@ The machine is shared, so only ratios measured in one run mean anything: every r
 sweep once with the baseline's code (``git archive`` of ``--baseline``, default the revision
 before issue 14's speed work) and once with this tree's, each in a fresh child process,
 alternating, and the fastest CPU time of each is compared.  Each child also hashes all 29 700
-result rows: the two digests must be equal (a speed-up changes no result).  With
-``AGENTCOMM_NUMBA=0`` in the environment this tree runs its pure-numpy path.
+result rows: the two digests must be equal (a speed-up changes no result).
 
 ``--breakdown`` instead times this tree alone, split per task, dimension and method (a batch's
 time is shared among the dimensions of its episodes in proportion to their number).  Not a
@@ -95,10 +94,8 @@ def compare(args: argparse.Namespace) -> None:
     affinity = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else "?"
     import numpy as np
 
-    numba = os.environ.get("AGENTCOMM_NUMBA", "auto")
     print(f"\nPython {platform.python_version()}, numpy {np.__version__}, {affinity} core(s) "
-          f"available, OMP/BLAS threads {os.environ.get('OMP_NUM_THREADS', 'default')}, "
-          f"AGENTCOMM_NUMBA={numba}")
+          f"available, OMP/BLAS threads {os.environ.get('OMP_NUM_THREADS', 'default')}")
     print(f"sweep: {new['rows']} episodes ({new['unique']} unique after deduplication, "
           f"{new['batches']} batches), fastest of {args.repeat} round(s) each")
     print(f"baseline {args.baseline}: {base['cpu']:6.2f} s CPU ({base['wall']:.2f} s wall)")

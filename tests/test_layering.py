@@ -18,7 +18,7 @@ ROLE_PACKAGES = ("agents", "coordinator", "environment", "channel_proxy")
 
 #: Packages that must stay pure (no asyncio, no zenoh, no transport/roles/record/report/cli).
 PURE = ("channel", "tasks", "methods", "protocol", "bench", "metrics", "draws", "wire",
-        "settings", "core", "failures", "checker", "envs")
+        "settings", "core", "failures", "checker", "envs", "rows")
 #: What each pure package may not import, by top-level agentcomm subpackage (or module).
 FORBIDDEN_FOR_PURE = ("transport", "roles", "record", "report", "cli")
 #: Layer rank: a module may import only from layers of equal or lower rank.
