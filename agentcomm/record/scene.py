@@ -16,6 +16,8 @@ Coordinates: cell (row, col) is the unit square centred at x = col + 0.5, y = G 
 from __future__ import annotations
 
 import json
+import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -247,8 +249,9 @@ def _dynamic_entities(f: Frame, ns: int) -> list[tuple[Any, Any]]:
     reached, targets until one is found, CP objects while they stand still)."""
     g = f.g
     xy = _cell_xy(g)
-    out: list[tuple[Any, Any]] = [(None, lambda ns: _entity("step", ns, texts=[
-        _text(g / 2, -0.9, 0, f"step {f.step}", 0.7)]))]
+    out: list[tuple[Any, Any]] = [(None, Holes(("step", g), lambda v, ns: _entity(
+        "step", ns, texts=[_text(g / 2, -0.9, 0, v("label"), 0.7)]),
+        {"label": f"step {f.step}"}))]
     if f.targets:
         key = ("targets", tuple(found for _, found in f.targets))
         out.append((key, lambda ns: _entity("targets", ns, cubes=[
@@ -256,35 +259,41 @@ def _dynamic_entities(f: Frame, ns: int) -> list[tuple[Any, Any]]:
                   (0.6, 0.6, 0.6, 0.5)) for c, found in f.targets])))
     if f.objects or f.team:
         occ = set(f.objects)
-        out.append((("objects", tuple(sorted(occ))), lambda ns: _entity("objects", ns, cubes=[
-            _cube(*xy(c), 0.05, 0.9, 0.1, (0.45, 0.45, 0.45, 0.6)) for c in sorted(occ)])))
 
-        def cube(c: int, hit: bool):
-            return lambda: _cube(*xy(c), 0.25, 0.5, 0.3, (0.15, 0.75, 0.25, 0.9) if hit else
-                                 (0.9, 0.1, 0.1, 0.9))
+        def obj(key: tuple) -> dict[str, Any]:
+            return _cube(*xy(key[1]), 0.05, 0.9, 0.1, (0.45, 0.45, 0.45, 0.6))
 
-        def dot(c: int, k: int):
-            return lambda: {"pose": _pose(*xy(c), 0.55), "size": _p(0.25, 0.25, 0.25),
-                            "color": _rgba(agent_colour(k), 0.9)}
-        # Hundreds of cells under conflicting evidence: each primitive is encoded once.
+        def cube(key: tuple) -> dict[str, Any]:
+            return _cube(*xy(key[1]), 0.25, 0.5, 0.3, (0.15, 0.75, 0.25, 0.9) if key[2] else
+                         (0.9, 0.1, 0.1, 0.9))
+
+        def dot(key: tuple) -> dict[str, Any]:
+            return {"pose": _pose(*xy(key[1]), 0.55), "size": _p(0.25, 0.25, 0.25),
+                    "color": _rgba(agent_colour(key[2]), 0.9)}
+        # Hundreds of cells under conflicting evidence, objects that move: each primitive is
+        # encoded once, an entity is its primitives' fragments joined.
+        out.append((None, Prims("objects", {"cubes": ([("obj", c) for c in sorted(occ)], obj)})))
         out.append((None, Prims("cp", {
-            "cubes": [(("team", c, c in occ), cube(c, c in occ)) for c in f.team],
-            "spheres": [(("det", c, k), dot(c, k)) for k, cells in f.detections.items()
-                        for c in cells]})))
+            "cubes": ([("team", c, c in occ) for c in f.team], cube),
+            "spheres": ([("det", c, k) for k, cells in f.detections.items() for c in cells],
+                        dot)})))
 
     for a in f.agents:
         out += _agent(f, a, xy)
 
-    def links(ns: int) -> dict[str, Any]:
+    def links(v, ns: int) -> dict[str, Any]:
         by_outcome: dict[str, list[dict]] = {}
-        for s, r, outcome in f.links:
-            (x0, y0), (x1, y1) = link_ends(f, s, r)
-            by_outcome.setdefault(outcome, []).extend([_p(x0, y0, 0.6), _p(x1, y1, 0.6)])
+        for i, (_, _, outcome) in enumerate(f.links):
+            by_outcome.setdefault(outcome, []).extend(
+                [_p(v(f"a{i}"), v(f"b{i}"), 0.6), _p(v(f"c{i}"), v(f"d{i}"), 0.6)])
         ent = _entity("links", ns, lines=[_line(pts, COLOURS[o], 0.12 if o != "idle" else 0.04)
                                           for o, pts in sorted(by_outcome.items())])
         ent["metadata"] = [{"key": f"{s}:{r}", "value": o} for s, r, o in f.links]
         return ent
-    out.append((None, links))
+    ends: dict[str, Any] = {}
+    for i, (s, r, _) in enumerate(f.links):
+        (ends[f"a{i}"], ends[f"b{i}"]), (ends[f"c{i}"], ends[f"d{i}"]) = link_ends(f, s, r)
+    out.append((None, Holes(("links", tuple(f.links)), links, ends)))
     return out
 
 
@@ -300,50 +309,97 @@ def _agent(f: Frame, a: dict[str, Any], xy) -> list[tuple[Any, Any]]:
             texts.append(_text(*xy(c), 0.3, f"{k}.{i + 1}", 0.4, (*col, 1.0)))
         return _entity(f"goals{k}", ns, cubes=cubes, texts=texts)
 
-    def agent(ns: int) -> dict[str, Any]:
+    values: dict[str, Any] = {
+        "x": a["x"], "y": a["y"], "ty": a["y"] + 0.8,
+        "label": (f"agent {k}: {a['progress']}/{len(a['goals'])}" if a["goals"]
+                  else f"agent {k}")}
+    if a["goal"] >= 0:  # what the coordinator is directing it to
+        values["gx"], values["gy"] = xy(a["goal"])
+    handed = f.handed.get(k, -1)
+    if handed >= 0:  # the directive a link handed it this step
+        values["hx"], values["hy"] = xy(handed)
+
+    def agent(v, ns: int) -> dict[str, Any]:
         lines, cyl = [], []
-        if a["goal"] >= 0:  # what the coordinator is directing it to
-            gx, gy = xy(a["goal"])
-            lines.append(_line([_p(a["x"], a["y"], 0.05), _p(gx, gy, 0.05)], (*col, 0.35),
-                               0.05, kind=0))
-        handed = f.handed.get(k, -1)
-        if handed >= 0:  # the directive a link handed it this step
-            hx, hy = xy(handed)
-            cyl.append({"pose": _pose(hx, hy, 0.15), "size": _p(0.9, 0.9, 0.3),
+        if "gx" in values:
+            lines.append(_line([_p(v("x"), v("y"), 0.05), _p(v("gx"), v("gy"), 0.05)],
+                               (*col, 0.35), 0.05, kind=0))
+        if "hx" in values:
+            cyl.append({"pose": _pose(v("hx"), v("hy"), 0.15), "size": _p(0.9, 0.9, 0.3),
                         "bottom_scale": 1.0, "top_scale": 1.0, "color": _rgba(col, 0.5)})
-        label = (f"agent {k}: {a['progress']}/{len(a['goals'])}" if a["goals"]
-                 else f"agent {k}")
         return _entity(f"agent{k}", ns, lines=lines, cylinders=cyl,
-                       texts=[_text(a["x"], a["y"] + 0.8, 0.8, label, 0.5)],
-                       spheres=[{"pose": _pose(a["x"], a["y"], 0.35),
+                       texts=[_text(v("x"), v("ty"), 0.8, v("label"), 0.5)],
+                       spheres=[{"pose": _pose(v("x"), v("y"), 0.35),
                                  "size": _p(0.7, 0.7, 0.7), "color": _rgba(col)}])
     out: list[tuple[Any, Any]] = []
     if a["goals"]:
         out.append((("goals", k, a["progress"]), goals))
-    out.append((None, agent))
+    out.append((None, Holes(("agent", k, "gx" in values, "hx" in values), agent, values)))
     return out
+
+
+_SLOT = re.compile(r'"\\u0000(\w+)\\u0000"')  # a slot's name, as _enc writes it
+
+
+def _slot(name: str) -> str:
+    return f"\x00{name}\x00"
+
+
+def _frag(value: Any) -> str:
+    """One value as ``_enc`` writes it (float and int repr, as json does; strings quoted)."""
+    if isinstance(value, str):
+        return _enc(value)
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return float.__repr__(value)
+    return int.__repr__(value)
+
+
+@dataclass(frozen=True)
+class Holes:
+    """An entity whose shape stays while a few values change every step (an agent's place,
+    a link's ends, the step's label): encoded once per ``key`` with slots, then filled.
+    ``build(v, ns)`` makes the entity, ``v(name)`` giving the value of slot ``name``."""
+
+    key: Any
+    build: Callable[[Callable[[str], Any], int], dict[str, Any]]
+    values: dict[str, Any]
+
+    def entity(self, ns: int) -> dict[str, Any]:
+        return self.build(self.values.__getitem__, ns)
+
+    def json(self, ts: str, cache: dict[Any, str]) -> str:
+        template = cache.get(self.key)
+        if template is None:
+            text = _enc(self.build(_slot, _TS_NS)).replace("%", "%%")
+            template = cache[self.key] = _SLOT.sub(
+                lambda m: "%(" + m.group(1) + ")s", text.replace(_TS_JSON, "%(ts)s"))
+        return template % {"ts": ts, **{n: _frag(v) for n, v in self.values.items()}}
 
 
 @dataclass(frozen=True)
 class Prims:
-    """An entity given as primitives with cache keys (many, each the same step after step)."""
+    """An entity given as primitives with cache keys (many, each the same step after step):
+    ``lists[field] = (keys, make)``, ``make(key)`` building the primitive of a key."""
 
     eid: str
-    lists: dict[str, list[tuple[Any, Any]]]
+    lists: dict[str, tuple[list[Any], Callable[[Any], dict[str, Any]]]]
 
     def build(self, ns: int) -> dict[str, Any]:
-        return _entity(self.eid, ns, **{k: [fn() for _, fn in v]
-                                        for k, v in self.lists.items()})
+        return _entity(self.eid, ns, **{k: [make(key) for key in keys]
+                                        for k, (keys, make) in self.lists.items()})
 
     def json(self, ns: int, cache: dict[Any, str]) -> str:
         shell = _entity(self.eid, ns, **{k: [] for k in self.lists})
         text = _enc(shell)
-        for k, items in self.lists.items():
+        get = cache.get
+        for k, (keys, make) in self.lists.items():
             parts = []
-            for key, fn in items:
-                frag = cache.get(key)
+            for key in keys:
+                frag = get(key)
                 if frag is None:
-                    frag = cache[key] = _enc(fn())
+                    frag = cache[key] = _enc(make(key))
                 parts.append(frag)
             text = text.replace(f'"{k}":[]', f'"{k}":[' + ",".join(parts) + "]", 1)
         return text
@@ -353,7 +409,10 @@ def scene_update(f: Frame, ns: int) -> dict[str, Any]:
     """One frame as a foxglove.SceneUpdate message (JSON-ready dict)."""
     ents = _static_entities(f, ns)
     for _, build in _dynamic_entities(f, ns):
-        ents.append(build.build(ns) if isinstance(build, Prims) else build(ns))
+        if isinstance(build, Holes):
+            ents.append(build.entity(ns))
+        else:
+            ents.append(build.build(ns) if isinstance(build, Prims) else build(ns))
     return {"deletions": [], "entities": ents}
 
 
@@ -371,6 +430,9 @@ def scene_json(f: Frame, ns: int, cache: dict[Any, str]) -> bytes:
     ts = _enc(stamp(ns))
     parts = [static.replace(_TS_JSON, ts)]
     for key, build in _dynamic_entities(f, ns):
+        if isinstance(build, Holes):
+            parts.append(build.json(ts, cache))
+            continue
         if isinstance(build, Prims):
             parts.append(build.json(ns, cache))
             continue

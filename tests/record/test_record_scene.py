@@ -129,3 +129,28 @@ def test_the_layout_names_real_topics_and_fields():
         for p in cfg.get("paths", []):
             topic, _, field = p["value"].partition(".")
             _resolve(schemas[topic], field)
+
+
+@pytest.mark.parametrize(("task", "channel"), [
+    ("nav", C(loss=0.5, latency_ms=80.0, bandwidth=0.5)),
+    ("search", C(stale_steps=3, budget=0.5)),
+    ("cp", C(conflict=0.1, loss=0.3)),
+])
+def test_scene_json_is_the_scene_update_byte_for_byte(tmp_path, task, channel):
+    """The recorder's fast encoding (cached fragments, templates filled per step) writes the
+    same bytes as encoding the full SceneUpdate, for every frame of real episodes."""
+    from agentcomm.record.scene import recorded_frames, scene_json, scene_update
+
+    path = record(tmp_path / "r.mcap", task, "full", channel, episodes=2)
+    rec = Recording.load(path, wire=True)
+    checked = handed = 0
+    for episode in rec.episodes:
+        cache: dict = {}
+        for i, frame in enumerate(recorded_frames(rec, episode)):
+            ns = 1_700_000_000_123_456_789 + 40_000_000 * i
+            want = json.dumps(scene_update(frame, ns), separators=(",", ":")).encode()
+            assert scene_json(frame, ns, cache) == want
+            checked += 1
+            handed += bool(frame.handed)
+    assert checked > 20
+    assert task == "cp" or handed  # the directive cylinders were among the frames checked
