@@ -80,6 +80,16 @@ BASELINE_BOOT = (
     "runpy.run_module('channel_proxy', run_name='__main__', alter_sys=True)")
 
 
+def _knows_insecure(baseline: str | None) -> bool:
+    """Whether the proxy to run takes ``--insecure`` (this checkout does; a baseline checkout
+    older than issue 10 does not, and then runs as it did)."""
+    if baseline is None:
+        return True
+    from pathlib import Path
+    return any("--insecure" in p.read_text(errors="replace")
+               for p in Path(baseline, "agentcomm").rglob("*.py"))
+
+
 def raw_zenoh(connect: str, size: int, n: int) -> float:
     """Messages/s from a zenoh-python publisher process to a subscriber here, via the router."""
     session = open_session(Endpoints(mode="client", connect=(connect,)))
@@ -195,7 +205,7 @@ def drive(args: argparse.Namespace) -> dict:
              else ["-m", "channel_proxy"])
     proc = subprocess.Popen([sys.executable, *entry, "--run", run,
                              "--connect", connect, "--loss", str(args.loss), *record,
-                             *([] if args.baseline else ["--insecure"]),
+                             *(["--insecure"] if _knows_insecure(args.baseline) else []),
                              "--parent-pid", str(os.getpid())],
                             env=env, stderr=subprocess.PIPE, text=True)
     client = open_session(Endpoints(mode="client", connect=(connect,)))

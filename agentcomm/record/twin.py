@@ -18,19 +18,10 @@ import base64
 import json
 from typing import Any
 
-import msgpack
 import numpy as np
 
 from agentcomm.record import schemas as S
-from agentcomm.wire import (
-    HEADER_SIZE,
-    Header,
-    Kind,
-    WireError,
-    decode_control,
-    decode_data,
-    decode_payload,
-)
+from agentcomm.wire import HEADER_SIZE, Header, Kind, WireError, decode_control, decode_data
 
 _dumps = json.JSONEncoder(separators=(",", ":"), ensure_ascii=True).encode
 
@@ -91,45 +82,75 @@ def _summary(copy: int, stamp: int, n: int, enc: str, peak: float | None, arg: i
     return _ZERO % (copy, stamp, n, enc)
 
 
-# The common case (a DATA copy that decodes, finite values) formatted from a template: the
-# recorder writes one per message in and out of the proxy.
+# The recorder writes one twin per message in and out of the proxy, so wire_json is a hot
+# path.  What a twin says of the body (values, summary) depends only on the kind, the encoding
+# and the body bytes (not the header's other fields nor the tag trailer), and the same body
+# goes by many times: a directive to several receivers, the copy in and the copy out, the
+# END_OF_STEP of every episode at a step.  So the body is decoded and checked once (by the
+# same functions wire_record uses) and its part of the twin kept; the header fields are
+# formatted into a template in wire_record's key order.  A test checks wire_json against
+# wire_record byte for byte.
 _DATA = ('{"key":%s,"size":%d,"kind":"DATA","episode":%d,"sender":%d,"receiver":%d,'
-         '"link":"%s","stamp":%d,"seq":%d,"copy":%d,"encoding":"%s","body_len":%d,'
-         '"values":{"n":%d,"nonzero":%d,"max":%r,"sum":%r,"argmax":%d},"summary":"%s",'
-         '"raw":"%s"}')
+         '"link":%s,"stamp":%d,"seq":%d,"copy":%d,"encoding":"%s","body_len":%d,'
+         '"values":%s,"summary":%s,"raw":"%s"}')
+_CONTROL = ('{"key":%s,"size":%d,"kind":"%s","episode":%d,"sender":%d,"receiver":%d,'
+            '"link":%s,"stamp":%d,"seq":%d,"copy":%d,"encoding":"%s","body_len":%d,'
+            '"summary":%s,"raw":"%s"}')
 _names: dict[tuple[int, int], str] = {}
+_keys: dict[str, str] = {}
+#: (kind, encoding, body bytes) -> what the twin says of that body, or None when it does
+#: not decode (wire_record then reports why).  DATA: (values JSON, n, peak, argmax);
+#: control: the summary as JSON.
+_bodies: dict[tuple[Kind, Any, bytes], Any] = {}
+_BODY_CACHE = 4096
 
 
-def _fast_values(h: Header, payload: bytes) -> np.ndarray | None:
-    """The values of a DATA copy without decode_data's canonical-form checks (the proxy
-    checked what came in, and what it sends is its own); None if anything looks off, and the
-    checking path then says what."""
+def _body_part(h: Header, payload: bytes) -> Any:
     try:
-        body = msgpack.unpackb(memoryview(payload)[HEADER_SIZE:])
-        return decode_payload(body["p"], int(body["n"]), h.encoding)
-    except Exception:  # noqa: BLE001 - any oddity: the checking path reports it
+        if h.kind is Kind.DATA:
+            n, nz, peak, total, arg = _stats(decode_data(payload, h).values)
+            return (_dumps({"n": n, "nonzero": nz, "max": peak, "sum": total, "argmax": arg}),
+                    n, peak, arg)
+        _, body = decode_control(payload)
+        return _dumps(f"{h.kind.name} " + _body_summary(body))
+    except WireError:
         return None
 
 
 def wire_json(key: str, payload: bytes) -> bytes:
+    """``wire_record(key, payload)`` encoded, at a fraction of the cost."""
     try:
         h = Header.unpack(payload)
-        v = _fast_values(h, payload) if h.kind is Kind.DATA else None
-        if v is not None:
-            n, nz, peak, total, arg = _stats(v)
-            if peak is not None:
-                link = _names.get((h.sender, h.receiver))
-                if link is None:
-                    link = _names.setdefault((h.sender, h.receiver),
-                                             S.link_name(h.sender, h.receiver))
-                return (_DATA % (
-                    _dumps(key), len(payload), h.episode, h.sender, h.receiver, link, h.stamp,
-                    h.seq, h.copy, h.encoding.name, h.body_len, n, nz, peak, total, arg,
-                    _summary(h.copy, h.stamp, n, h.encoding.name, peak, arg),
-                    base64.b64encode(payload).decode("ascii"))).encode()
     except WireError:
-        pass
-    return _dumps(wire_record(key, payload)).encode()
+        return _dumps(wire_record(key, payload)).encode()
+    cache_key = (h.kind, h.encoding, payload[HEADER_SIZE:HEADER_SIZE + h.body_len])
+    part = _bodies.get(cache_key, False)
+    if part is False:
+        part = _body_part(h, payload)
+        if len(_bodies) >= _BODY_CACHE:
+            _bodies.clear()
+        _bodies[cache_key] = part
+    if part is None:
+        return _dumps(wire_record(key, payload)).encode()
+    link = _names.get((h.sender, h.receiver))
+    if link is None:
+        link = _names.setdefault((h.sender, h.receiver),
+                                 _dumps(S.link_name(h.sender, h.receiver)))
+    k = _keys.get(key)
+    if k is None:
+        if len(_keys) >= _BODY_CACHE:
+            _keys.clear()
+        k = _keys[key] = _dumps(key)
+    raw = base64.b64encode(payload).decode("ascii")
+    if h.kind is Kind.DATA:
+        values, n, peak, arg = part
+        return (_DATA % (
+            k, len(payload), h.episode, h.sender, h.receiver, link, h.stamp, h.seq, h.copy,
+            h.encoding.name, h.body_len, values,
+            _dumps(_summary(h.copy, h.stamp, n, h.encoding.name, peak, arg)), raw)).encode()
+    return (_CONTROL % (
+        k, len(payload), h.kind.name, h.episode, h.sender, h.receiver, link, h.stamp, h.seq,
+        h.copy, h.encoding.name, h.body_len, part, raw)).encode()
 
 
 def raw_bytes(encoding: str, data: bytes) -> bytes:

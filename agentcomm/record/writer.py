@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 from agentcomm.channel import rules
@@ -174,8 +175,6 @@ class _FastAppend:
                 self.w.add_message(channel_id, log_time, data, log_time, seq)
                 seq += 1
             return seq
-        from mcap.records import MessageIndex
-
         cb, st = self.cb, self.stats
         n = len(datas)
         if st.message_count == 0:

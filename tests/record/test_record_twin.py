@@ -1,0 +1,80 @@
+"""The recorder's fast wire twins (cached body parts, templates) equal wire_record's bytes."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from agentcomm.record.twin import wire_json, wire_record
+from agentcomm.wire import (
+    AUTH_VERSION,
+    COORDINATOR,
+    TAG_ENTRY,
+    Encoding,
+    Kind,
+    encode_control,
+    encode_data,
+)
+
+KEY = "agentcomm/r1/tx/coordinator"
+
+
+def _sealed(message: bytes, tags: int = 2, fill: int = 7) -> bytes:
+    """A version-2 message: the same header and body, then a trailer of ``tags`` tags."""
+    return (message[:2] + bytes((AUTH_VERSION,)) + message[3:] + bytes((tags,))
+            + bytes((fill + i) % 256 for i in range(tags * TAG_ENTRY)))
+
+
+def _data(values, encoding=Encoding.F32, **kw) -> bytes:
+    head = {"sender": COORDINATOR, "receiver": 1, "stamp": 3, "seq": 4, "copy": 0,
+            "episode": 9, **kw}
+    return encode_data(values=np.asarray(values, dtype=np.float32), encoding=encoding, **head)
+
+
+def _control(kind: Kind, body: dict, **kw) -> bytes:
+    head = {"sender": 2, "receiver": 0xFFFF, "stamp": 5, "episode": 9, **kw}
+    return encode_control(kind, body=body, **head)
+
+
+directive = np.zeros(400)
+directive[142] = 1.0
+CASES = {
+    "directive": _data(directive),
+    "directive, another header": _data(directive, receiver=3, stamp=70000, seq=2, copy=1,
+                                       episode=11),
+    "directive, sealed": _sealed(_data(directive)),
+    "directive, sealed, other tags": _sealed(_data(directive), tags=3, fill=99),
+    "q4": _data([0.0, 0.5, 1.0, 0.25], encoding=Encoding.Q4),
+    "all zero": _data(np.zeros(8)),
+    "empty": _data(np.zeros(0), encoding=Encoding.NONE),
+    "negative peak": _data([-3.0, -1.0]),
+    "non-finite": _data([1.0, np.nan, np.inf]),
+    "end of step": _control(Kind.END_OF_STEP, {"t": 3, "n": 1, "stale": 0}),
+    "end of step, sealed": _sealed(_control(Kind.END_OF_STEP, {"t": 3, "n": 1, "stale": 0})),
+    "control": _control(Kind.CONTROL, {"type": "result", "record": {"é": [1, 2], "x": None}}),
+}
+CASES["bad magic"] = b"XX" + CASES["directive"][2:]
+CASES["truncated header"] = CASES["directive"][:10]
+CASES["truncated body"] = CASES["directive"][:-5]
+# A DATA header over a control body: the header parses, the body does not decode as DATA.
+CASES["data kind, control body"] = (CASES["end of step"][:3] + bytes((Kind.DATA,))
+                                    + CASES["end of step"][4:])
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_wire_json_is_wire_record(name):
+    payload = CASES[name]
+    want = json.dumps(wire_record(KEY, payload), separators=(",", ":")).encode()
+    for _ in range(2):  # the first call fills the body cache, the second reads it
+        assert wire_json(KEY, payload) == want
+
+
+def test_cached_bodies_keep_each_messages_header():
+    a, b = wire_json(KEY, CASES["directive"]), wire_json(KEY, CASES["directive, another header"])
+    ja, jb = json.loads(a), json.loads(b)
+    assert ja["values"] == jb["values"] and ja["values"]["argmax"] == 142
+    assert (ja["receiver"], ja["stamp"], ja["copy"]) == (1, 3, 0)
+    assert (jb["receiver"], jb["stamp"], jb["copy"], jb["episode"]) == (3, 70000 % 65536, 1, 11)
+    assert jb["summary"].startswith("copy 1 of step 4464:")
