@@ -16,12 +16,26 @@ from __future__ import annotations
 
 import base64
 import json
+import struct
 from typing import Any
 
 import numpy as np
 
 from agentcomm.record import schemas as S
-from agentcomm.wire import HEADER_SIZE, Header, Kind, WireError, decode_control, decode_data
+from agentcomm.wire import (
+    AUTH_VERSION,
+    HEADER_SIZE,
+    MAGIC,
+    MAX_BODY,
+    PLAIN_VERSION,
+    TAG_ENTRY,
+    Encoding,
+    Header,
+    Kind,
+    WireError,
+    decode_control,
+    decode_data,
+)
 
 _dumps = json.JSONEncoder(separators=(",", ":"), ensure_ascii=True).encode
 
@@ -101,7 +115,7 @@ _keys: dict[str, str] = {}
 #: (kind, encoding, body bytes) -> what the twin says of that body, or None when it does
 #: not decode (wire_record then reports why).  DATA: (values JSON, n, peak, argmax);
 #: control: the summary as JSON.
-_bodies: dict[tuple[Kind, Any, bytes], Any] = {}
+_bodies: dict[tuple[int, int, bytes], Any] = {}
 _BODY_CACHE = 4096
 
 
@@ -117,40 +131,66 @@ def _body_part(h: Header, payload: bytes) -> Any:
         return None
 
 
+#: The wire header (agentcomm.wire's layout), read here without building a Header: a twin
+#: is made of every message, and one that does not pass every check Header.unpack makes goes
+#: to wire_record, which says why.
+_HEAD = struct.Struct("!2sBBHHHHBBII")
+_KIND_NAMES = {k.value: k.name for k in Kind}
+_ENCODINGS = {e.value: e for e in Encoding}
+
+
+def _peek(p: bytes) -> tuple | None:
+    """The header fields of a message Header.unpack accepts, else None."""
+    size = len(p)
+    if size < HEADER_SIZE:
+        return None
+    f = _HEAD.unpack_from(p, 0)
+    if (f[0] != MAGIC or f[2] not in _KIND_NAMES or f[8] not in _ENCODINGS
+            or f[10] > MAX_BODY):
+        return None
+    end = HEADER_SIZE + f[10]
+    if f[1] == PLAIN_VERSION:
+        return f if end == size else None
+    if f[1] == AUTH_VERSION and size > end:
+        count = p[end]
+        return f if count and size - end - 1 == count * TAG_ENTRY else None
+    return None
+
+
 def wire_json(key: str, payload: bytes) -> bytes:
     """``wire_record(key, payload)`` encoded, at a fraction of the cost."""
-    try:
-        h = Header.unpack(payload)
-    except WireError:
+    f = _peek(payload)
+    if f is None:
         return _dumps(wire_record(key, payload)).encode()
-    cache_key = (h.kind, h.encoding, payload[HEADER_SIZE:HEADER_SIZE + h.body_len])
+    _, _, kind, sender, receiver, stamp, seq, copy, enc, episode, body_len = f
+    cache_key = (kind, enc, payload[HEADER_SIZE:HEADER_SIZE + body_len])
     part = _bodies.get(cache_key, False)
     if part is False:
-        part = _body_part(h, payload)
+        part = _body_part(Header.unpack(payload), payload)
         if len(_bodies) >= _BODY_CACHE:
             _bodies.clear()
         _bodies[cache_key] = part
     if part is None:
         return _dumps(wire_record(key, payload)).encode()
-    link = _names.get((h.sender, h.receiver))
+    link = _names.get((sender, receiver))
     if link is None:
-        link = _names.setdefault((h.sender, h.receiver),
-                                 _dumps(S.link_name(h.sender, h.receiver)))
+        link = _names.setdefault((sender, receiver), _dumps(S.link_name(sender, receiver)))
     k = _keys.get(key)
     if k is None:
         if len(_keys) >= _BODY_CACHE:
             _keys.clear()
         k = _keys[key] = _dumps(key)
     raw = base64.b64encode(payload).decode("ascii")
-    if h.kind is Kind.DATA:
+    enc_name = _ENCODINGS[enc].name
+    if kind == Kind.DATA:
         values, n, peak, arg = part
         return (_DATA % (
-            k, len(payload), h.episode, h.sender, h.receiver, link, h.stamp, h.seq, h.copy,
-            h.encoding.name, h.body_len, values,
-            _dumps(_summary(h.copy, h.stamp, n, h.encoding.name, peak, arg)), raw)).encode()
+            k, len(payload), episode, sender, receiver, link, stamp, seq, copy, enc_name,
+            body_len, values, _dumps(_summary(copy, stamp, n, enc_name, peak, arg)),
+            raw)).encode()
     return (_CONTROL % (
-        k, len(payload), h.kind.name, h.episode, h.sender, h.receiver, link, h.stamp, h.seq,
-        h.copy, h.encoding.name, h.body_len, part, raw)).encode()
+        k, len(payload), _KIND_NAMES[kind], episode, sender, receiver, link, stamp, seq, copy,
+        enc_name, body_len, part, raw)).encode()
 
 
 def raw_bytes(encoding: str, data: bytes) -> bytes:

@@ -58,6 +58,13 @@ CASES = {
 CASES["bad magic"] = b"XX" + CASES["directive"][2:]
 CASES["truncated header"] = CASES["directive"][:10]
 CASES["truncated body"] = CASES["directive"][:-5]
+CASES["bad version"] = CASES["directive"][:2] + bytes((3,)) + CASES["directive"][3:]
+CASES["bad kind"] = CASES["directive"][:3] + bytes((9,)) + CASES["directive"][4:]
+CASES["bad encoding"] = CASES["directive"][:13] + bytes((7,)) + CASES["directive"][14:]
+CASES["plain, bytes after the body"] = CASES["directive"] + b"\0"
+CASES["sealed, trailer count wrong"] = CASES["directive, sealed"][:-1]
+CASES["sealed, no trailer"] = CASES["directive"][:2] + bytes((AUTH_VERSION,)) + CASES[
+    "directive"][3:]
 # A DATA header over a control body: the header parses, the body does not decode as DATA.
 CASES["data kind, control body"] = (CASES["end of step"][:3] + bytes((Kind.DATA,))
                                     + CASES["end of step"][4:])
