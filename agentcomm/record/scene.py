@@ -345,8 +345,17 @@ def _slot(name: str) -> str:
     return f"\x00{name}\x00"
 
 
+def _slot_json(name: str) -> str:
+    return _enc(_slot(name))
+
+
 def _frag(value: Any) -> str:
     """One value as ``_enc`` writes it (float and int repr, as json does; strings quoted)."""
+    t = type(value)
+    if t is float:
+        return float.__repr__(value)
+    if t is str:
+        return _str(value)
     if isinstance(value, str):
         return _enc(value)
     if isinstance(value, bool):
@@ -369,13 +378,15 @@ class Holes:
     def entity(self, ns: int) -> dict[str, Any]:
         return self.build(self.values.__getitem__, ns)
 
-    def json(self, ts: str, cache: dict[Any, str]) -> str:
-        template = cache.get(self.key)
-        if template is None:
-            text = _enc(self.build(_slot, _TS_NS)).replace("%", "%%")
-            template = cache[self.key] = _SLOT.sub(
-                lambda m: "%(" + m.group(1) + ")s", text.replace(_TS_JSON, "%(ts)s"))
-        return template % {"ts": ts, **{n: _frag(v) for n, v in self.values.items()}}
+    def json(self, ts: str, cache: dict[Any, Any]) -> str:
+        compiled = cache.get(self.key)
+        if compiled is None:
+            text = _enc(self.build(_slot, _TS_NS)).replace("%", "%%").replace(
+                _TS_JSON, _slot_json("ts"))
+            compiled = cache[self.key] = (_SLOT.sub("%s", text), _SLOT.findall(text))
+        template, names = compiled
+        values = self.values
+        return template % tuple(ts if n == "ts" else _frag(values[n]) for n in names)
 
 
 @dataclass(frozen=True)
@@ -419,6 +430,7 @@ def scene_update(f: Frame, ns: int) -> dict[str, Any]:
 _TS_NS = 1234567891_987654321  # placeholder stamp of the cached static entities
 _TS_JSON = json.dumps(stamp(_TS_NS), separators=(",", ":"))
 _enc = json.JSONEncoder(separators=(",", ":"), check_circular=False).encode
+_str = json.encoder.encode_basestring_ascii  # what _enc does with a str (ensure_ascii)
 
 
 def scene_json(f: Frame, ns: int, cache: dict[Any, str]) -> bytes:
