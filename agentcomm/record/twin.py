@@ -117,6 +117,9 @@ _keys: dict[str, str] = {}
 #: control: the summary as JSON.
 _bodies: dict[tuple[int, int, bytes], Any] = {}
 _BODY_CACHE = 4096
+#: Larger bodies are not kept (the cache stays under about 256 MiB even if every message
+#: were hostile and of this size; a task's copies are a few kB).
+_BODY_CACHED = 64 * 1024
 
 
 def _body_part(h: Header, payload: bytes) -> Any:
@@ -167,9 +170,10 @@ def wire_json(key: str, payload: bytes) -> bytes:
     part = _bodies.get(cache_key, False)
     if part is False:
         part = _body_part(Header.unpack(payload), payload)
-        if len(_bodies) >= _BODY_CACHE:
-            _bodies.clear()
-        _bodies[cache_key] = part
+        if body_len <= _BODY_CACHED:
+            if len(_bodies) >= _BODY_CACHE:
+                _bodies.clear()
+            _bodies[cache_key] = part
     if part is None:
         return _dumps(wire_record(key, payload)).encode()
     link = _names.get((sender, receiver))

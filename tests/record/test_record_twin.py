@@ -51,6 +51,7 @@ CASES = {
     "empty": _data(np.zeros(0), encoding=Encoding.NONE),
     "negative peak": _data([-3.0, -1.0]),
     "non-finite": _data([1.0, np.nan, np.inf]),
+    "large (not cached)": _data(np.arange(20_000) % 7),
     "end of step": _control(Kind.END_OF_STEP, {"t": 3, "n": 1, "stale": 0}),
     "end of step, sealed": _sealed(_control(Kind.END_OF_STEP, {"t": 3, "n": 1, "stale": 0})),
     "control": _control(Kind.CONTROL, {"type": "result", "record": {"é": [1, 2], "x": None}}),
