@@ -232,9 +232,12 @@ class _Episode:
         directive cell a link handed it (directed tasks)."""
         n = len(links)
         no = [False] * n
-        dropped, truncated, flying = self.tx_flags if self.tx_step == step else (no, no, no)
+        # A truth of a step with no transmission (a hostile one of step -1 included): idle.
+        dropped, truncated, flying = (self.tx_flags if self.tx_step == step and self.tx_flags
+                                      else (no, no, no))
         present, stale, corrupted, cells, discarded = (
-            self.rx_flags if self.rx_step == step else (no, no, no, [-1] * n, no))
+            self.rx_flags if self.rx_step == step and self.rx_flags
+            else (no, no, no, [-1] * n, no))
         out, handed = {}, {}
         for li, (s, r, _) in enumerate(links):
             out[(s, r)] = link_outcome(dropped[li], truncated[li], flying[li], present[li],
@@ -614,18 +617,30 @@ class Recorder:
         return int((draws < ep.conflict_thr).sum())
 
     def on_truth(self, episode: int, step: int, truth: dict[str, Any]) -> None:
-        body = {**truth_record(truth), "episode": int(episode), "step": int(step)}
         now = self._now(episode, step)
+        try:
+            body = {**truth_record(truth), "episode": int(episode), "step": int(step)}
+            data = _dumps_plain(body).encode()
+        except (ValueError, TypeError, KeyError, IndexError) as exc:
+            # The truth comes over the network: a malformed one is not recorded (a warning
+            # says so), and never stops the proxy.
+            log.warning("truth of episode %s step %s not recorded: %s", episode, step, exc)
+            return
         cid = self._cid(S.TOPIC_TRUTH)
         if cid is not None:
-            self._put(cid, now, _dumps_plain(body).encode())
+            self._put(cid, now, data)
         ep = self._episodes.get(int(episode))
         if ep is not None and ep.scene is not None:
-            outcomes, handed = ep.outcomes(int(step), ep.scene.task.topology.links)
-            if ep.scene.name == "cp":  # detection grids, not directives
-                handed = {}
-            frame = ep.scene.frame(int(step), legacy_truth(body), outcomes, handed)
-            self._put(self._cid(S.TOPIC_SCENE), now, scene_json(frame, now, ep.scene.cache))
+            try:
+                outcomes, handed = ep.outcomes(int(step), ep.scene.task.topology.links)
+                if ep.scene.name == "cp":  # detection grids, not directives
+                    handed = {}
+                frame = ep.scene.frame(int(step), legacy_truth(body), outcomes, handed)
+                scene = scene_json(frame, now, ep.scene.cache)
+            except (ValueError, TypeError, KeyError, IndexError) as exc:
+                log.warning("no scene for episode %s step %s: %s", episode, step, exc)
+                return
+            self._put(self._cid(S.TOPIC_SCENE), now, scene)
 
     def on_decisions(self, episode: int, step: int, rows: list[dict[str, Any]]) -> None:
         """What each node decided at a step (``/agentcomm/decisions``)."""

@@ -246,3 +246,25 @@ def test_recorder_without_the_fast_path(tmp_path, monkeypatch):
     path = record(tmp_path / "slow.mcap", "nav", "full", ChannelSettings(loss=0.5), episodes=1)
     rec = Recording.load(path)
     assert rec.status.finished and len(rec.episodes[0].tx) == 200
+
+
+def test_malformed_truth_neither_stops_the_recorder_nor_loses_the_rest(tmp_path, caplog):
+    """The truth comes over the network: one of step -1 (the proxy's default when a body has
+    no step) or of a wrong shape is skipped with a warning; good ones around it are kept."""
+    rec = Recorder(tmp_path / "t.mcap")
+    spec = {"episode": 0, "seed": 1, "task": "nav", "n_agents": 4, "method": "full",
+            "settings": {"loss": 0.5}, "task_params": {}, "method_params": {}, "truth": True,
+            "clock": "lockstep", "step_ms": 40.0}
+    rec.on_episode_spec(0, spec)
+    rec.on_episode_start(0, 1, {"loss": 0.5})
+    good = {"pos": [[1, 2]] * 4, "progress": [0] * 4, "goals": [[5, 6]] * 4}
+    rec.on_truth(0, 0, good)
+    rec.on_truth(0, -1, good)                    # no transmission at step -1: idle links
+    rec.on_truth(0, 1, {"pos": [[1]] * 4})       # not (row, col) pairs
+    rec.on_truth(0, 2, {"pos": 7})               # not a list
+    rec.on_truth(0, 3, good)
+    rec.close()
+    truth = [m.json()["step"] for m in messages(tmp_path / "t.mcap", {S.TOPIC_TRUTH})]
+    scenes = list(messages(tmp_path / "t.mcap", {S.TOPIC_SCENE}))
+    assert truth == [0, -1, 3] and len(scenes) == 3
+    assert "not recorded" in caplog.text
