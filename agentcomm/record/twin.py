@@ -122,8 +122,9 @@ _BODY_CACHE = 4096
 _BODY_CACHED = 64 * 1024
 
 
-def _body_part(h: Header, payload: bytes) -> Any:
+def _body_part(payload: bytes) -> Any:
     try:
+        h = Header.unpack(payload)
         if h.kind is Kind.DATA:
             n, nz, peak, total, arg = _stats(decode_data(payload, h).values)
             return (_dumps({"n": n, "nonzero": nz, "max": peak, "sum": total, "argmax": arg}),
@@ -169,7 +170,7 @@ def wire_json(key: str, payload: bytes) -> bytes:
     cache_key = (kind, enc, payload[HEADER_SIZE:HEADER_SIZE + body_len])
     part = _bodies.get(cache_key, False)
     if part is False:
-        part = _body_part(Header.unpack(payload), payload)
+        part = _body_part(payload)
         if body_len <= _BODY_CACHED:
             if len(_bodies) >= _BODY_CACHE:
                 _bodies.clear()
