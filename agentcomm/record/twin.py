@@ -16,20 +16,25 @@ from __future__ import annotations
 
 import base64
 import json
+import struct
 from typing import Any
 
-import msgpack
 import numpy as np
 
 from agentcomm.record import schemas as S
 from agentcomm.wire import (
+    AUTH_VERSION,
     HEADER_SIZE,
+    MAGIC,
+    MAX_BODY,
+    PLAIN_VERSION,
+    TAG_ENTRY,
+    Encoding,
     Header,
     Kind,
     WireError,
     decode_control,
     decode_data,
-    decode_payload,
 )
 
 _dumps = json.JSONEncoder(separators=(",", ":"), ensure_ascii=True).encode
@@ -91,45 +96,106 @@ def _summary(copy: int, stamp: int, n: int, enc: str, peak: float | None, arg: i
     return _ZERO % (copy, stamp, n, enc)
 
 
-# The common case (a DATA copy that decodes, finite values) formatted from a template: the
-# recorder writes one per message in and out of the proxy.
+# The recorder writes one twin per message in and out of the proxy, so wire_json is a hot
+# path.  What a twin says of the body (values, summary) depends only on the kind, the encoding
+# and the body bytes (not the header's other fields nor the tag trailer), and the same body
+# goes by many times: a directive to several receivers, the copy in and the copy out, the
+# END_OF_STEP of every episode at a step.  So the body is decoded and checked once (by the
+# same functions wire_record uses) and its part of the twin kept; the header fields are
+# formatted into a template in wire_record's key order.  A test checks wire_json against
+# wire_record byte for byte.
 _DATA = ('{"key":%s,"size":%d,"kind":"DATA","episode":%d,"sender":%d,"receiver":%d,'
-         '"link":"%s","stamp":%d,"seq":%d,"copy":%d,"encoding":"%s","body_len":%d,'
-         '"values":{"n":%d,"nonzero":%d,"max":%r,"sum":%r,"argmax":%d},"summary":"%s",'
-         '"raw":"%s"}')
+         '"link":%s,"stamp":%d,"seq":%d,"copy":%d,"encoding":"%s","body_len":%d,'
+         '"values":%s,"summary":%s,"raw":"%s"}')
+_CONTROL = ('{"key":%s,"size":%d,"kind":"%s","episode":%d,"sender":%d,"receiver":%d,'
+            '"link":%s,"stamp":%d,"seq":%d,"copy":%d,"encoding":"%s","body_len":%d,'
+            '"summary":%s,"raw":"%s"}')
 _names: dict[tuple[int, int], str] = {}
+_keys: dict[str, str] = {}
+#: (kind, encoding, body bytes) -> what the twin says of that body, or None when it does
+#: not decode (wire_record then reports why).  DATA: (values JSON, n, peak, argmax);
+#: control: the summary as JSON.
+_bodies: dict[tuple[int, int, bytes], Any] = {}
+_BODY_CACHE = 4096
+#: Larger bodies are not kept (the cache stays under about 256 MiB even if every message
+#: were hostile and of this size; a task's copies are a few kB).
+_BODY_CACHED = 64 * 1024
 
 
-def _fast_values(h: Header, payload: bytes) -> np.ndarray | None:
-    """The values of a DATA copy without decode_data's canonical-form checks (the proxy
-    checked what came in, and what it sends is its own); None if anything looks off, and the
-    checking path then says what."""
+def _body_part(payload: bytes) -> Any:
     try:
-        body = msgpack.unpackb(memoryview(payload)[HEADER_SIZE:])
-        return decode_payload(body["p"], int(body["n"]), h.encoding)
-    except Exception:  # noqa: BLE001 - any oddity: the checking path reports it
+        h = Header.unpack(payload)
+        if h.kind is Kind.DATA:
+            n, nz, peak, total, arg = _stats(decode_data(payload, h).values)
+            return (_dumps({"n": n, "nonzero": nz, "max": peak, "sum": total, "argmax": arg}),
+                    n, peak, arg)
+        _, body = decode_control(payload)
+        return _dumps(f"{h.kind.name} " + _body_summary(body))
+    except WireError:
         return None
 
 
+#: The wire header (agentcomm.wire's layout), read here without building a Header: a twin
+#: is made of every message, and one that does not pass every check Header.unpack makes goes
+#: to wire_record, which says why.
+_HEAD = struct.Struct("!2sBBHHHHBBII")
+_KIND_NAMES = {k.value: k.name for k in Kind}
+_ENCODINGS = {e.value: e for e in Encoding}
+
+
+def _peek(p: bytes) -> tuple | None:
+    """The header fields of a message Header.unpack accepts, else None."""
+    size = len(p)
+    if size < HEADER_SIZE:
+        return None
+    f = _HEAD.unpack_from(p, 0)
+    if (f[0] != MAGIC or f[2] not in _KIND_NAMES or f[8] not in _ENCODINGS
+            or f[10] > MAX_BODY):
+        return None
+    end = HEADER_SIZE + f[10]
+    if f[1] == PLAIN_VERSION:
+        return f if end == size else None
+    if f[1] == AUTH_VERSION and size > end:
+        count = p[end]
+        return f if count and size - end - 1 == count * TAG_ENTRY else None
+    return None
+
+
 def wire_json(key: str, payload: bytes) -> bytes:
-    try:
-        h = Header.unpack(payload)
-        v = _fast_values(h, payload) if h.kind is Kind.DATA else None
-        if v is not None:
-            n, nz, peak, total, arg = _stats(v)
-            if peak is not None:
-                link = _names.get((h.sender, h.receiver))
-                if link is None:
-                    link = _names.setdefault((h.sender, h.receiver),
-                                             S.link_name(h.sender, h.receiver))
-                return (_DATA % (
-                    _dumps(key), len(payload), h.episode, h.sender, h.receiver, link, h.stamp,
-                    h.seq, h.copy, h.encoding.name, h.body_len, n, nz, peak, total, arg,
-                    _summary(h.copy, h.stamp, n, h.encoding.name, peak, arg),
-                    base64.b64encode(payload).decode("ascii"))).encode()
-    except WireError:
-        pass
-    return _dumps(wire_record(key, payload)).encode()
+    """``wire_record(key, payload)`` encoded, at a fraction of the cost."""
+    f = _peek(payload)
+    if f is None:
+        return _dumps(wire_record(key, payload)).encode()
+    _, _, kind, sender, receiver, stamp, seq, copy, enc, episode, body_len = f
+    cache_key = (kind, enc, payload[HEADER_SIZE:HEADER_SIZE + body_len])
+    part = _bodies.get(cache_key, False)
+    if part is False:
+        part = _body_part(payload)
+        if body_len <= _BODY_CACHED:
+            if len(_bodies) >= _BODY_CACHE:
+                _bodies.clear()
+            _bodies[cache_key] = part
+    if part is None:
+        return _dumps(wire_record(key, payload)).encode()
+    link = _names.get((sender, receiver))
+    if link is None:
+        link = _names.setdefault((sender, receiver), _dumps(S.link_name(sender, receiver)))
+    k = _keys.get(key)
+    if k is None:
+        if len(_keys) >= _BODY_CACHE:
+            _keys.clear()
+        k = _keys[key] = _dumps(key)
+    raw = base64.b64encode(payload).decode("ascii")
+    enc_name = _ENCODINGS[enc].name
+    if kind == Kind.DATA:
+        values, n, peak, arg = part
+        return (_DATA % (
+            k, len(payload), episode, sender, receiver, link, stamp, seq, copy, enc_name,
+            body_len, values, _dumps(_summary(copy, stamp, n, enc_name, peak, arg)),
+            raw)).encode()
+    return (_CONTROL % (
+        k, len(payload), _KIND_NAMES[kind], episode, sender, receiver, link, stamp, seq, copy,
+        enc_name, body_len, part, raw)).encode()
 
 
 def raw_bytes(encoding: str, data: bytes) -> bytes:
