@@ -14,8 +14,9 @@ compromised agent can sign only as itself: it holds no key shared between the en
 anyone else, and cannot forge a start, a stop, an observation for another agent or a delivery.
 The key expression binds the sender's *role* as well: :func:`route` says, for every key, which
 role must have signed it and for whom (``tx/X`` only X, ``rx/*`` only the proxy, ``obs/*`` and
-``ctl/*`` only the environment, ...).  A tag is therefore checked with the key of the role
-that may publish there, never with one the message names itself.
+``ctl/*`` only the environment, ``ctl/decisions/X`` only X for the proxy, ...).  A tag is
+therefore checked with the key of the role that may publish there, never with one the
+message names itself.
 
 Everything here is pure (no I/O): :class:`RoleKeys` is what a role process holds,
 :func:`derive_role_keys` what ``up`` and ``security init`` hand out.
@@ -139,6 +140,8 @@ def route(suffix: str) -> Route:
             return Route("proxy", (OPERATOR,))
         if what == "load" and len(parts) == 2:
             return Route("proxy", ("env",))
+        if what == "decisions" and len(parts) == 3:  # a node's decisions, for the recorder
+            return Route(_name_label(parts[2]), ("proxy",))
         if what in ("rejected", "config") and len(parts) == 4:
             label = role_label(parts[2], parts[3])
             # Rejection counts go to the recorder (the proxy) and to whoever supervises.

@@ -304,14 +304,26 @@ class SenderEpisode:
         # issue 10: every END_OF_STEP acknowledges the spec this sender runs (the proxy
         # hands the digests to the environment, which checks them against what it sent).
         self.digest = spec.digest
+        #: The coordinator's directives per step, when a recorder wants them (issue 12):
+        #: set by the node; the report bodies due wait in ``reports``.
+        self.decisions: Any = None
+        self.reports: list[dict[str, Any]] = []
+        self.link_order = [(li, m) for li, (s, _, m) in enumerate(topo.links) if s == node]
 
     def step(self, t: int, src: np.ndarray) -> list[bytes]:
         """The DATA copies of step ``t`` then END_OF_STEP (always sent, even with nothing)."""
         ep = self.spec.episode
         out: list[bytes] = []
-        if self.msgs and self.method.copies > 0:
+        enc = None
+        if self.msgs and (self.method.copies > 0 or self.decisions is not None):
             vectors = self.task.compose(src[None])
             enc = self.method.encode(vectors, EncodeContext(step=t, budget_bits=self.budget))
+        if self.decisions is not None:
+            from agentcomm.protocol.decisions import coordinator_cells
+            cells = coordinator_cells(enc.content[0])  # per message of this sender
+            j_of = {m: j for j, m in enumerate(self.msgs)}
+            self.reports += self.decisions.add(t, [cells[j_of[m]] for _, m in self.link_order])
+        if enc is not None and self.method.copies > 0:
             for j, m in enumerate(self.msgs):
                 for c in range(enc.sent.shape[-1]):
                     if not enc.sent[0, j, c]:
@@ -530,6 +542,9 @@ class ReceiverEpisode:
         self.obs: dict[int, np.ndarray] = {}
         self.rx: list[tuple[Header, np.ndarray]] = []
         self.ended: dict[int, dict] = {}
+        #: What it decodes, per step, when a recorder wants it (issue 12; set by the node):
+        #: an agentcomm.protocol.decisions.AgentDecisions.
+        self.decisions: Any = None
 
     @property
     def done(self) -> bool:
@@ -584,6 +599,8 @@ class ReceiverEpisode:
         received = self.method.decode(self.state, inbox, t)
         age = self.ages.update(inbox, t) if self.ages is not None else None
         obs = self.obs.pop(t)
+        if self.decisions is not None:
+            self.decisions.decoded(t, obs, received)
         self.rx = []
         self.t += 1
         if self.batch is not None:

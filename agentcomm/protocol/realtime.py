@@ -224,6 +224,7 @@ class RealtimeReceiver:
     def __init__(self, spec: EpisodeSpec, agent: int, timers: Timers,
                  publish: Callable[[int, int, np.ndarray, dict[str, int]], None]) -> None:
         self.spec, self.agent, self.timers, self.publish = spec, agent, timers, publish
+        self.decisions: Any = None  # issue 12: an AgentDecisions, set by the node
         self.task = task = spec.task_obj()
         self.method = spec.method_obj()
         self.policy = spec.policy_obj()
@@ -301,6 +302,8 @@ class RealtimeReceiver:
         late = self.meter.event(due, self.timers.now())
         inbox = self.inbox()
         received = self.method.decode(self.state, inbox, t)
+        if self.decisions is not None:  # issue 12: a recorder wants what it decoded
+            self.decisions.decoded(t, obs, received)
         age = self.ages.update(inbox, t) if self.ages is not None else None
         x = PolicyInput(obs[None, None], received, self.seeds, self.agents, t, age)
         action = self.policy.act(self.task, x)

@@ -70,32 +70,26 @@ def decisions_of(task: Task, s: StepView, seeds: np.ndarray) -> list[list[dict[s
     each agent's decoded directive (-1: none, it random-walks) and its move (0 up, 1 down,
     2 left, 3 right, 4 stay).  CP: each agent's own detections, the cells its method decoded
     from the others, and its fused map (cells >= 0.5)."""
-    from agentcomm.tasks.grid import DIRECTIVE_THRESHOLD, decode_directive
-    from agentcomm.wire import COORDINATOR
+    from agentcomm.protocol.decisions import (
+        agent_row,
+        agent_values,
+        coordinator_cells,
+        coordinator_row,
+    )
 
     e = len(seeds)
     n = task.n_agents
     out: list[list[dict[str, Any]]] = [[] for _ in range(e)]
-    if task.name == "cp":
-        own = (s.obs >= 0.5).sum(axis=-1)
-        recv = (s.received >= 0.5).sum(axis=-1)
-        fused = (s.actions >= 0.5).sum(axis=-1)
+    values = agent_values(task.name, s.obs, s.received, s.actions, seeds, np.arange(n), s.t)
+    if task.name != "cp":
+        links = task.topology.links
+        cells = coordinator_cells(s.out.content)  # (E, M)
+        receivers = [r for _, r, _ in links]
         for i in range(e):
-            for k in range(n):
-                out[i].append({"node": k, "role": "agent", "own": int(own[i, k]),
-                               "received": int(recv[i, k]), "fused": int(fused[i, k])})
-        return out
-    directive = decode_directive(s.received, seeds, np.arange(n), s.t)
-    content = s.out.content
-    peak = content.max(axis=-1)
-    cell = np.where(peak >= DIRECTIVE_THRESHOLD, content.argmax(axis=-1), -1)
-    links = task.topology.links
+            out[i].append(coordinator_row(receivers, [cells[i, m] for _, _, m in links]))
     for i in range(e):
-        out[i].append({"node": COORDINATOR, "role": "coordinator", "directives": [
-            {"agent": int(r), "cell": int(cell[i, m])} for _, r, m in links]})
         for k in range(n):
-            out[i].append({"node": k, "role": "agent", "directive": int(directive[i, k]),
-                           "move": int(s.actions[i, k, 0])})
+            out[i].append(agent_row(task.name, k, values[i, k]))
     return out
 
 

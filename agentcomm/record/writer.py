@@ -274,6 +274,11 @@ class Recorder:
     wants_truth = True
     wants_results = True
 
+    @property
+    def wants_decisions(self) -> bool:
+        """The proxy asks the nodes for their decisions (issue 12) unless they are left out."""
+        return self.decisions and self._wants(S.TOPIC_DECISIONS)
+
     def __init__(self, path: str | Path, *, run: dict[str, Any] | None = None,
                  chunk_size: int = CHUNK_SIZE, flush_interval: float = FLUSH_INTERVAL,
                  clock: Callable[[int, int], int] | None = None, raw: bool = True,

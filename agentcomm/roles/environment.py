@@ -428,6 +428,8 @@ async def run(config: RoleConfig) -> tuple[int, BenchResults | None]:
             env.settings = settings
             env.plan_body = {
                 "settings": settings.to_dict(), "clock": env.clock, "truth": truth,
+                # issue 12: a recorder (the proxy's claim) wants every node's decisions
+                "decisions": any(bool(c.get("decisions")) for c in claims),
                 "nonce": secrets.token_hex(8), "pid": os.getpid(), "token": rt.token,
                 "keep_roles": not opts.get("stop_roles", True)}
             rt.put(rt.keys.ctl("plan"), control(0, 0, ENVIRONMENT, BROADCAST, env.plan_body))

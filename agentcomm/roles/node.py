@@ -25,6 +25,7 @@ import signal
 import traceback
 
 from agentcomm.protocol.admission import PlanGate
+from agentcomm.protocol.decisions import AgentDecisions, DecisionLog
 from agentcomm.protocol.hostile import SequenceGuard, reject_unstarted
 from agentcomm.protocol.lockstep import (
     PROXY,
@@ -34,6 +35,7 @@ from agentcomm.protocol.lockstep import (
     ReceiverEpisode,
     SenderEpisode,
     action_message,
+    control,
     obs_body,
     sources_for,
 )
@@ -75,6 +77,7 @@ class Node:
         self.batch = ActBatch(self._publish_action, rt.loop.call_soon, rt.fail)
         self.gate = PlanGate(MAX_EARLY)  # issue 10: starts only of the published plan
         self.digests: dict[int, str] = {}
+        self.decisions_key = self.keys.decisions(node)
 
     def on_plan(self, key: str, payload: bytes) -> None:
         """The environment's plan (issue 10): what starts to take; a new run resets."""
@@ -123,8 +126,12 @@ class Node:
         if spec.clock == "lockstep":
             self.guards[ep] = SequenceGuard()
         topo = spec.task_obj().topology
+        # Issue 12: a recorder wants each node's decisions (the proxy claimed them).
+        report = bool(self.gate.body.get("decisions"))
         if sources_for(topo, self.node):
-            self.senders[ep] = SenderEpisode(spec, self.node)
+            self.senders[ep] = sender = SenderEpisode(spec, self.node)
+            if report and self.node == COORDINATOR and spec.task != "cp":
+                sender.decisions = DecisionLog(spec.task_obj().n_steps)
         if self.node != COORDINATOR:
             try:
                 spec.policy_obj()  # issue 17: the agents act with it, so they must have it
@@ -141,6 +148,9 @@ class Node:
                                                        self._publish_action)
             else:
                 self.receivers[ep] = ReceiverEpisode(spec, self.node, batch=self.batch)
+            if report:
+                self.receivers[ep].decisions = AgentDecisions(
+                    spec.task, spec.task_obj().n_steps, spec.seed, self.node)
         for k, p in self.early.pop(ep, []):
             self.n_early -= 1
             self.on_message(k, p)
@@ -255,6 +265,9 @@ class Node:
             self.sender_t[ep] = t + 1
             for msg in sender.step(t, src):
                 self.rt.put(self.tx_key, msg)
+            if sender.reports:
+                self._report(ep, sender.reports)
+                sender.reports = []
         r = self.receivers.get(ep)
         if r is not None:
             action = r.on_obs(t, obs)
@@ -267,8 +280,15 @@ class Node:
         self.rt.put(self.act_key, action_message(ep, self.node, t, action,
                                                  self.digests.get(ep), timing))
         r = self.receivers.get(ep)
+        if r is not None and r.decisions is not None:
+            self._report(ep, r.decisions.acted(t, action))
         if r is not None and r.done:
             self._forget(ep)
+
+    def _report(self, ep: int, bodies: list[dict]) -> None:
+        """This node's decisions of some steps, for the recorder (issue 12)."""
+        for body in bodies:
+            self.rt.put(self.decisions_key, control(ep, body["t0"], self.node, PROXY, body))
 
 
 async def run(config: RoleConfig, node: int) -> int:

@@ -13,6 +13,8 @@ its END_OF_STEPs, which the environment checks against the spec it sent.
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import logging
 import os
 import time
@@ -22,6 +24,7 @@ from typing import Any
 from agentcomm.channel.schedule import live_settings, rescheduled, with_live_changes
 from agentcomm.protocol.admission import PlanGate
 from agentcomm.protocol.batch import BatchMember, ProxyBatch, batch_key
+from agentcomm.protocol.decisions import report_fields, report_rows, unpack_report
 from agentcomm.protocol.hooks import NullObserver, ProxyObserver
 from agentcomm.protocol.hostile import SequenceGuard, reject_unstarted, rejection_report
 from agentcomm.protocol.live import LiveControl, parse_request
@@ -35,8 +38,10 @@ from agentcomm.protocol.lockstep import (
 )
 from agentcomm.protocol.realtime import RealtimeChannel
 from agentcomm.settings import ChannelSettings, SettingsError
+from agentcomm.transport.keys import node_id
 from agentcomm.transport.runtime import RoleConfig, Runtime, log
 from agentcomm.wire import (
+    COORDINATOR,
     ENVIRONMENT,
     Header,
     Kind,
@@ -48,6 +53,8 @@ from agentcomm.wire import (
 )
 
 MAX_EARLY = 100_000
+#: Longest wait at the run's end for decision reports still on their way (issue 12).
+DRAIN_S = 5.0
 
 
 class Proxy:
@@ -69,6 +76,12 @@ class Proxy:
         self.acks: dict[int, dict[str, str]] = {}  # episode -> sender -> acknowledged digest
         self.live = LiveControl()  # live changes of the channel (agentcomm ctl; issue 13)
         self.template: ChannelSettings | None = self.claimed  # the last episode's channel
+        # Issue 12: the nodes' decision reports, when the observer wants them.
+        self.wants_decisions = wants_decisions(observer)
+        self.reported: dict[int, Reported] = {}
+        self.early_reports: dict[int, list[tuple[str, bytes]]] = {}
+        self.n_early_reports = 0
+        self.reports_in = asyncio.Event()
 
     def on_plan(self, key: str, payload: bytes) -> None:
         try:
@@ -89,6 +102,7 @@ class Proxy:
             # its plan does (they come from the senders, the plan from the environment).
             self.digests.clear()
             self.acks.clear()
+            self.reported.clear()
             self.rt.environment_changed(body)
         for k, p in self.gate.take_held():
             self.on_start(k, p)
@@ -124,6 +138,11 @@ class Proxy:
             return
         self.digests[spec.episode] = spec.digest
         self.acks[spec.episode] = {}
+        if self.wants_decisions:
+            self.reported[spec.episode] = Reported.of(spec)
+            for k, p in self.early_reports.pop(spec.episode, []):
+                self.n_early_reports -= 1
+                self.on_decisions(k, p)
         self.observer.on_episode_spec(spec.episode, spec.to_body())
         self.observer.on_episode_start(spec.episode, spec.seed, spec.settings.to_dict())
         self.template = spec.settings
@@ -369,12 +388,65 @@ class Proxy:
         self.observer.on_raw(key, payload)
         self.observer.on_rejections(str(body.get("role")), str(body.get("id")), body)
 
+    def on_decisions(self, key: str, payload: bytes) -> None:
+        """A node's decisions of some steps (``ctl/decisions/<node>``, issue 12): into the
+        recording as the rows an in-process recording has."""
+        try:
+            header, body = decode_control(payload)
+            node = node_id(self.keys.last(key))
+            if header.sender != node:
+                raise ProtocolError(f"decisions of node {header.sender} on {key}",
+                                    RejectKind.SPOOFED_SENDER)
+            ep = header.episode
+            r = self.reported.get(ep)
+            if r is None:
+                if ep in self.finished or self.n_early_reports >= MAX_EARLY:
+                    raise ProtocolError(f"decisions of episode {ep}, which is not running here",
+                                        RejectKind.WRONG_EPISODE)
+                self.early_reports.setdefault(ep, []).append((key, payload))
+                self.n_early_reports += 1
+                return
+            rows = r.take(node, body)
+        except (WireError, ProtocolError, ValueError) as exc:
+            self.rt.reject_error(f"{key}", exc)
+            return
+        for step, row in rows:
+            self.observer.on_decisions(ep, step, [row])
+        if r.complete and r.ended:
+            del self.reported[ep]
+        self.reports_in.set()
+
+    def missing_reports(self) -> dict[int, int]:
+        """Decision rows still to come of the episodes the environment has ended."""
+        return {e: r.missing for e, r in self.reported.items() if r.ended and not r.complete}
+
+    async def drain_reports(self, timeout: float) -> None:
+        """At the run's end: wait (at most ``timeout`` s) for the decision reports still on
+        their way; they travel apart from the environment's stop."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout
+        while self.missing_reports() and loop.time() < deadline:
+            self.reports_in.clear()
+            with contextlib.suppress(asyncio.TimeoutError):
+                await asyncio.wait_for(self.reports_in.wait(), deadline - loop.time())
+        missing = self.missing_reports()
+        if missing:
+            log(self.rt.config.label, f"decisions of {len(missing)} episodes incomplete in the "
+                f"recording after {timeout:g} s (episode: rows missing) "
+                + ", ".join(f"{e}: {n}" for e, n in sorted(missing.items())[:8]),
+                logging.WARNING)
+
     def on_end(self, key: str, payload: bytes) -> None:
         try:
             episode = EpisodeSpec.ended_episode(payload)
         except WireError as exc:
             self.rt.reject_error(f"bad episode end on {key}", exc)
             return
+        r = self.reported.get(episode)
+        if r is not None:
+            r.ended = True
+            if r.complete:
+                del self.reported[episode]
         ep = self.episodes.pop(episode, None)
         self.guards.pop(episode, None)
         self.digests.pop(episode, None)
@@ -389,10 +461,60 @@ class Proxy:
             self.finished.add(episode)
 
 
+def wants_decisions(observer: Any) -> bool:
+    """Whether the observer takes the nodes' decisions (optional hooks: ``wants_decisions``
+    and ``on_decisions(episode, step, rows)``)."""
+    return bool(getattr(observer, "wants_decisions", False)) and callable(
+        getattr(observer, "on_decisions", None))
+
+
+class Reported:
+    """The decision reports of one episode: what each node has reported so far (in step
+    order: a report for steps already taken is a replay) and what is still to come."""
+
+    def __init__(self, task: str, n_steps: int, nodes: list[int], receivers: list[int]) -> None:
+        self.task, self.n_steps, self.receivers = task, n_steps, receivers
+        self.next = dict.fromkeys(nodes, 0)
+        self.ended = False
+
+    @staticmethod
+    def of(spec: EpisodeSpec) -> Reported:
+        task = spec.task_obj()
+        topo = task.topology
+        nodes = list(range(topo.n_agents))
+        if spec.task != "cp" and COORDINATOR in topo.message_sender:
+            nodes.append(COORDINATOR)
+        receivers = [r for s, r, _ in topo.links if s == COORDINATOR]
+        return Reported(spec.task, task.n_steps, nodes, receivers)
+
+    @property
+    def missing(self) -> int:
+        return sum(self.n_steps - t for t in self.next.values())
+
+    @property
+    def complete(self) -> bool:
+        return self.missing == 0
+
+    def take(self, node: int, body: Any) -> list[tuple[int, dict[str, Any]]]:
+        if node not in self.next:
+            raise ProtocolError(f"decisions of node {node}, which does not report in this "
+                                "episode", RejectKind.SPOOFED_SENDER)
+        rep = unpack_report(body, report_fields(self.task, node, len(self.receivers)))
+        end = rep.t0 + len(rep.values)
+        if rep.t0 != self.next[node] or end > self.n_steps:
+            raise ProtocolError(f"decisions of node {node} for steps {rep.t0}..{end - 1}, "
+                                f"expected from step {self.next[node]} of {self.n_steps} "
+                                "(replayed?)", RejectKind.REPLAY)
+        self.next[node] = end
+        return report_rows(self.task, node, rep, self.receivers)
+
+
 async def run(config: RoleConfig, observer: ProxyObserver | None = None) -> int:
     observer = observer or NullObserver()
     if observer.wants_truth:
         config.claims["truth"] = True
+    if wants_decisions(observer):
+        config.claims["decisions"] = True
     try:
         async with Runtime(config) as rt:
             p = Proxy(rt, observer)
@@ -406,9 +528,13 @@ async def run(config: RoleConfig, observer: ProxyObserver | None = None) -> int:
             if observer.wants_results:
                 rt.subscribe(rt.keys.ctl("result"), p.on_result)
             rt.answer(rt.keys.ctl("channel"), "ctl/channel/reply", p.on_control)
+            if p.wants_decisions:
+                rt.subscribe(rt.keys.decisions_all, p.on_decisions)
             rt.announce()
             log(config.label, f"up on run {config.run}")
             await rt.stop.wait()
+            if p.wants_decisions and rt.error is None and not rt.interrupted:
+                await p.drain_reports(min(config.timeout, DRAIN_S))
             reject_unstarted(rt, p.early)  # wrong episode ids are rejections too
             if rt.rejections.total:  # the final counts into the recording, before it closes
                 p.on_rejected(rt.keys.ctl("rejected/proxy/proxy"), rejection_report(

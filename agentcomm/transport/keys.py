@@ -7,6 +7,8 @@
     agentcomm/<run>/obs/<node>             environment -> agent / coordinator (not impaired)
     agentcomm/<run>/act/<agent>            agent -> environment (not impaired)
     agentcomm/<run>/ctl/<what>             episode control, loads, results, truth, errors
+    agentcomm/<run>/ctl/decisions/<node>   a node -> proxy: what it decided per step (recorded
+                                           runs only, issue 12)
     agentcomm/<run>/alive/<role>/<id>/<pid>/<token> liveliness tokens (token: a random id
                                            the role's signed hello announces)
 
@@ -74,6 +76,13 @@ class Keys:
 
     def ctl(self, what: str) -> str:
         return f"{self.base}/ctl/{what}"
+
+    def decisions(self, node: int) -> str:
+        return f"{self.base}/ctl/decisions/{node_name(node)}"
+
+    @property
+    def decisions_all(self) -> str:
+        return f"{self.base}/ctl/decisions/*"
 
     def alive(self, role: str, ident: str, pid: int, token: str) -> str:
         return f"{self.base}/alive/{role}/{ident}/{pid}/{token}"
