@@ -643,6 +643,10 @@ def analyze(
         fail(str(exc))
     for eid, why in result.skipped.items():
         err.print(f"[yellow]skipped episode {eid}:[/] {why}")
+    analysed = sorted({e for e in rec.episodes if e not in result.skipped})
+    replayed = [e for e in analysed if e not in set(result.recorded)]
+    if not as_json:  # issue 12: say where the agents' decisions came from
+        err.print(_decision_sources(len(result.recorded), replayed))
     if result.disagreement:
         err.print("[bold yellow]warning:[/] the recording disagrees with a replay of its "
                   "episodes (edited or damaged?): " + escape(result.disagreement)
@@ -674,6 +678,7 @@ def analyze(
     if as_json:
         doc = {"file": str(path), "tags_file": str(written) if written else None,
                "plots": [str(p) for p in plots],
+               "decisions": {"recorded": result.recorded, "replay": replayed},
                "tags": [t.as_dict() for t in result.tags],
                "frequencies": [{**f.__dict__, "fraction": f.fraction}
                                for f in result.frequencies]}
@@ -710,6 +715,19 @@ def analyze(
                   "per episode)")
     if write_problem:
         fail(f"{write_problem}; the results are printed above", 1)
+
+
+def _decision_sources(recorded: int, replayed: list[int]) -> str:
+    """One line: which episodes' tags read the agents' decisions from the recording (NAV,
+    SEARCH: their decoded directives on /agentcomm/decisions; CP: the team output in the
+    recorded truth), which from a replay of the recorded channel."""
+    if not replayed:
+        return f"decisions: read from the recording ({recorded} episodes)"
+    few = ", ".join(map(str, replayed[:8])) + (", ..." if len(replayed) > 8 else "")
+    return (f"decisions: read from the recording in {recorded} episodes, recomputed by a "
+            f"replay of the recorded channel in {len(replayed)} (episode"
+            f"{'s' if len(replayed) > 1 else ''} {few}: the file "
+            "does not have them)")
 
 
 # --- recover ------------------------------------------------------------------------------------

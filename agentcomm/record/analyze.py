@@ -3,10 +3,11 @@
 The tagging rules are :mod:`agentcomm.failures` (one implementation for the benchmark and for
 recordings).  Their input arrays are rebuilt by replaying each recorded episode against its
 recorded channel decisions (:mod:`agentcomm.record.replay`): what the channel did comes from the
-log, what the agents decoded from it (their directives, the team output) is recomputed by the
-same pure code the agents ran, so the arrays are those of the recorded run (``agentcomm replay``
-checks that the outcomes agree).  Ground truth recorded per step is cross-checked against the
-replay where present.
+log.  What the agents decided (their decoded directives, the team output) is read from the
+recording where it has it (issue 12: networked agents report it, the in-process recorder writes
+it) and recomputed by the same pure code the agents ran where it does not (older files, files
+recorded with ``--record-exclude /agentcomm/decisions``).  Ground truth recorded per step is
+cross-checked against the replay where present.
 """
 
 from __future__ import annotations
@@ -66,8 +67,16 @@ class Analysis:
     skipped: dict[int, str] = field(default_factory=dict)
     #: The first record the recording and a seeded replay disagree on (None: they agree).
     disagreement: str | None = None
-    #: Episodes whose recorded decisions (/agentcomm/decisions) were used.
-    recorded_decisions: int = 0
+    #: Episodes whose recorded decisions were used (the others: a replay's).
+    recorded: list[int] = field(default_factory=list)
+
+    @property
+    def recorded_decisions(self) -> int:
+        return len(self.recorded)
+
+    def decision_source(self, episode: int) -> str:
+        """Where the agents' decisions the tags of ``episode`` read came from."""
+        return "recorded" if episode in self.recorded else "replay"
 
 
 def _check_truth(rec: Recording, group, trace) -> list[str]:
@@ -91,23 +100,36 @@ def _check_truth(rec: Recording, group, trace) -> list[str]:
     return bad
 
 
-def _use_recorded_decisions(rec: Recording, group, trace) -> int:
-    """Where the recording has each agent's decoded directive, the tags use it instead of
-    the replay's (what happened, not what would happen again); returns episodes used."""
-    if "directive" not in trace:
-        return 0
-    n = 0
-    d = trace["directive"]
-    for i, eid in enumerate(group.episodes):
-        rows = [x for x in rec.episodes[eid].decisions if x.get("role") == "agent"
-                and "directive" in x]
-        if not rows:
-            continue
-        for x in rows:
-            if 0 <= x["step"] < d.shape[1] and 0 <= x["node"] < d.shape[2]:
-                d[i, x["step"], x["node"]] = x["directive"]
-        n += 1
-    return n
+def _use_recorded_decisions(rec: Recording, group, trace) -> list[int]:
+    """Where the recording has what the agents decided, the tags use it instead of the
+    replay's (what happened, not what would happen again); returns the episodes.
+
+    NAV, SEARCH: each agent's decoded directive (``/agentcomm/decisions``, from the agents
+    themselves in networked runs).  CP: the team's fused output per step (the ``team`` of
+    ``/agentcomm/env/truth``, which the environment takes from the agents' actions)."""
+    used = []
+    if "directive" in trace:
+        d = trace["directive"]
+        for i, eid in enumerate(group.episodes):
+            rows = [x for x in rec.episodes[eid].decisions if x.get("role") == "agent"
+                    and "directive" in x]
+            for x in rows:
+                if 0 <= x["step"] < d.shape[1] and 0 <= x["node"] < d.shape[2]:
+                    d[i, x["step"], x["node"]] = x["directive"]
+            if rows:
+                used.append(eid)
+    elif "team" in trace:
+        team = trace["team"]
+        for i, eid in enumerate(group.episodes):
+            rows = [x for x in rec.episodes[eid].truth if isinstance(x.get("team"), list)
+                    and isinstance(x.get("step"), int) and 0 <= x["step"] < team.shape[1]]
+            for x in rows:
+                team[i, x["step"]] = False
+                cells = [c for c in x["team"] if isinstance(c, int) and 0 <= c < team.shape[2]]
+                team[i, x["step"], cells] = True
+            if rows:
+                used.append(eid)
+    return used
 
 
 def analyze(rec: Recording, thresholds: failures.Thresholds | None = None, *,
@@ -115,7 +137,7 @@ def analyze(rec: Recording, thresholds: failures.Thresholds | None = None, *,
     """Tags of every episode; ``check`` also compares every record with a replay (the tags
     describe the replay, so a recording that disagrees gets a warning)."""
     rp = replay(rec, trace=True)
-    used = 0
+    used: list[int] = []
     tags: list[Tag] = []
     freq: list[Frequency] = []
     truth_bad: list[str] = []
@@ -143,7 +165,7 @@ def analyze(rec: Recording, thresholds: failures.Thresholds | None = None, *,
                                       len({t.episode for t in mine})))
     tags.sort(key=lambda t: (t.episode, t.agent, t.first_step, t.kind))
     disagreement = verify(rec).first() if check else None
-    return Analysis(tags, freq, truth_bad, rp.skipped, disagreement, used)
+    return Analysis(tags, freq, truth_bad, rp.skipped, disagreement, sorted(used))
 
 
 def tags_path(path: str | Path) -> Path:
