@@ -25,7 +25,10 @@ arguments are the library's own objects (no copies are made for a no-op observer
 * ``close()``                                     -- once, when the proxy exits (also on errors).
 
 Every hook is required (:class:`NullObserver` is a base with no-ops to inherit from), so the
-proxy calls them without probing.
+proxy calls them without probing.  One optional pair (issue 12): an observer with a true
+``wants_decisions`` and ``on_decisions(episode, step, rows)`` gets what every agent and the
+coordinator decided per step (the rows of ``/agentcomm/decisions``); the nodes report it only
+when such an observer is there, so others cost nothing.
 
 An observer is loaded with ``agentcomm proxy --observer package.module:factory`` (the factory
 is called with ``run=<run id>`` and ``path=<--record value or None>``) or with ``--record
