@@ -654,7 +654,8 @@ def analyze(
     elif result.truth_mismatches:
         err.print("[bold yellow]warning:[/] recorded ground truth differs from the replay at "
                   + ", ".join(result.truth_mismatches[:5])
-                  + ": the tags describe the replay, check with `agentcomm replay`")
+                  + ": the tags use the replay's positions and progress (and its decisions "
+                  "where none are recorded), check with `agentcomm replay`")
     written = write_problem = None
     if target is not None:
         try:

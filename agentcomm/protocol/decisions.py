@@ -157,12 +157,21 @@ class AgentDecisions:
         self.agents = np.array([agent], dtype=np.int64)
         self.log = DecisionLog(n_steps, per_report)
         self.noted: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.values: dict[int, np.ndarray] = {}
+
+    def given(self, t: int, values: np.ndarray) -> None:
+        """Step ``t``'s values, computed for a batch of episodes (lockstep ActBatch)."""
+        self.values[t] = values
 
     def decoded(self, t: int, obs: np.ndarray, received: np.ndarray) -> None:
         # Copies: a method may hand out a view of state it updates at the next step.
         self.noted[t] = (np.array(obs, copy=True), np.array(received, copy=True))
 
     def acted(self, t: int, action: np.ndarray) -> list[dict[str, Any]]:
+        """The reports due once step ``t``'s action is out."""
+        given = self.values.pop(t, None)
+        if given is not None:
+            return self.log.add(t, given)
         noted = self.noted.pop(t, None)
         if noted is None:
             return []

@@ -599,7 +599,7 @@ class ReceiverEpisode:
         received = self.method.decode(self.state, inbox, t)
         age = self.ages.update(inbox, t) if self.ages is not None else None
         obs = self.obs.pop(t)
-        if self.decisions is not None:
+        if self.decisions is not None and self.batch is None:  # a batch does it for many
             self.decisions.decoded(t, obs, received)
         self.rx = []
         self.t += 1
@@ -645,6 +645,13 @@ class ActBatch:
                     np.concatenate([item[4] for item in group], axis=0)
                 x = PolicyInput(obs, received, seeds, first.agents, t, age)
                 actions = first.policy.act(first.task, x)
+                if first.decisions is not None:  # issue 12: what each decided, in one call
+                    from agentcomm.protocol.decisions import agent_values
+                    values = agent_values(first.task.name, obs, received, actions, seeds,
+                                          first.agents, t)
+                    for item, v in zip(group, values, strict=True):
+                        if item[0].decisions is not None:
+                            item[0].decisions.given(t, v[0])
             except Exception as exc:  # noqa: BLE001 - a role must report, not die silently
                 if self.on_error is None:
                     raise
