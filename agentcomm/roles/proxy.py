@@ -410,8 +410,9 @@ class Proxy:
         except (WireError, ProtocolError, ValueError) as exc:
             self.rt.reject_error(f"{key}", exc)
             return
-        for step, row in rows:
-            self.observer.on_decisions(ep, step, [row])
+        # One call per report: each row names its own step, which the recorder's row
+        # (``{"episode", "step", **row}``) takes, so the bytes are those of a call per step.
+        self.observer.on_decisions(ep, rows[0][0], [{"step": t, **row} for t, row in rows])
         if r.complete and r.ended:
             del self.reported[ep]
         self.reports_in.set()
