@@ -49,13 +49,10 @@ from agentcomm.protocol.watch import ChildExit, RunWatch
 from agentcomm.transport.keys import ROLES
 from agentcomm.transport.runtime import RoleConfig, RoleFailure, Runtime, log
 from agentcomm.transport.security import ENV_VAR, role_config
-from agentcomm.transport.session import SHM_ENV, Endpoints, endpoints, free_port, lease_ms
+from agentcomm.transport.session import Endpoints, endpoints, free_port, lease_ms
 from agentcomm.wire import RejectKind, WireError, decode_control
 
 GRACE_S = 3.0
-#: Above this many agents `up` runs its roles without Zenoh shared memory (measured: at 16+
-#: agents it costs memory and time; at 4 agents it helps).
-SHM_MAX_AGENTS = 8
 PACKAGES = {"env": "environment", "coordinator": "coordinator", "agent": "agents",
             "proxy": "channel_proxy"}
 
@@ -206,8 +203,6 @@ class Supervisor:
         env = dict(os.environ)
         env.pop("AGENTCOMM_RUN_KEY", None)  # the children get theirs explicitly
         env.pop("AGENTCOMM_INSECURE", None)
-        if o.settings.n_agents > SHM_MAX_AGENTS and SHM_ENV not in env:
-            env[SHM_ENV] = "0"  # what broke first under load: one shm pool per publisher
         for role, ident, args in wanted:
             log_path = self.logdir / f"{role}-{ident}.log"
             fds: tuple[int, ...] = ()

@@ -43,16 +43,21 @@ class NetError(RuntimeError):
 #: noticed about half a second after the lease.  $AGENTCOMM_LEASE_MS sets it.
 LEASE_MS = 5000
 LEASE_ENV = "AGENTCOMM_LEASE_MS"
-#: Zenoh shared memory ($AGENTCOMM_SHM=0/1; unset: Zenoh's default).  `up` turns it off for
-#: runs with many agents: every large publisher then holds a pool of its own, and at 16+ agents
-#: that costs both memory and time (docs/docker.md, "Many agents").
+#: Zenoh shared memory ($AGENTCOMM_SHM=1 turns it on; off by default).  Zenoh 1.x sends every
+#: put of 3 KB or more on one host through the sender's shared-memory pool, and a receiver that
+#: maps the buffer after the sender closed its session loses the message: the environment's
+#: last frame of results (put just before it closes) never reached `up` in about 1 run in 10
+#: of a 60-episode sweep under load, while the `ctl/finished` put after it (177 bytes, not in
+#: shared memory) did (issue 9; 0 in 15 with it off).  Off costs nothing measurable
+#: (`benchmarks/net_speed.py`: within noise, CP 16 in flight faster), halves memory at many
+#: agents (docs/docker.md, "Many agents"), and across hosts it is never used anyway.
 SHM_ENV = "AGENTCOMM_SHM"
 
 
-def _shm_from_env() -> bool | None:
+def _shm_from_env() -> bool:
     shm = os.environ.get(SHM_ENV)
     if not shm:
-        return None
+        return False
     if shm not in ("0", "1"):
         raise NetError(f"${SHM_ENV}={shm!r}: use 0 (off) or 1 (on)")
     return shm == "1"
@@ -105,9 +110,7 @@ class Endpoints:
             # not forever: open() fails with a clear message after the timeout.
             c.insert_json5("connect/timeout_ms", json.dumps(10_000))
             c.insert_json5("connect/exit_on_failure", json.dumps(True))
-        shm = _shm_from_env()
-        if shm is not None:
-            c.insert_json5("transport/shared_memory/enabled", json.dumps(shm))
+        c.insert_json5("transport/shared_memory/enabled", json.dumps(_shm_from_env()))
         for key, value in self.extra.items():
             c.insert_json5(key, json.dumps(value))
         return c

@@ -24,13 +24,16 @@ def test_lease_defaults_and_env_override(monkeypatch):
 
 
 def test_shared_memory_switch(monkeypatch):
+    """Off unless asked for: with it on, Zenoh loses a put of 3 KB or more whose sender closes
+    before the receiver maps it (the environment's last results; docs/decisions.md)."""
     monkeypatch.delenv("AGENTCOMM_SHM", raising=False)
-    default = _get(Endpoints().config(), "transport/shared_memory/enabled")
+    assert _get(Endpoints().config(), "transport/shared_memory/enabled") is False
+    monkeypatch.setenv("AGENTCOMM_SHM", "")
+    assert _get(Endpoints().config(), "transport/shared_memory/enabled") is False
     monkeypatch.setenv("AGENTCOMM_SHM", "0")
     assert _get(Endpoints().config(), "transport/shared_memory/enabled") is False
     monkeypatch.setenv("AGENTCOMM_SHM", "1")
     assert _get(Endpoints().config(), "transport/shared_memory/enabled") is True
-    assert isinstance(default, bool)
 
 
 @pytest.mark.parametrize(("name", "value", "words"), [
