@@ -111,25 +111,7 @@ def four_state_stationary(p13: float, p31: float, p32: float, p23: float, p14: f
     return np.array([p31 * p23, p13 * p32, p13 * p23, p14 * p31 * p23]) / d
 
 
-def two_state_chain(seed, link, n_steps: int, pi_b, g2b, b2g) -> np.ndarray:
-    """Bad-state flags (..., T) of two-state chains that move once per step.
-
-    Step 0 is drawn from the stationary distribution, so every step has the same marginal.
-    ``seed``, ``pi_b``, ``g2b``, ``b2g`` broadcast with ``link`` to the leading shape.
-    """
-    u = uniform(np.asarray(seed)[..., None], rules.P_GILBERT, np.asarray(link)[..., None],
-                np.arange(n_steps, dtype=np.uint64))
-    lead = u.shape[:-1]
-    bad = np.empty(u.shape, dtype=bool)
-    state = u[..., 0] < np.broadcast_to(pi_b, lead)
-    bad[..., 0] = state
-    g2b = np.broadcast_to(g2b, lead)
-    b2g = np.broadcast_to(b2g, lead)
-    for t in range(1, n_steps):
-        ut = u[..., t]
-        state = np.where(state, ut >= b2g, ut < g2b)
-        bad[..., t] = state
-    return bad
+two_state_chain = rules.two_state_chain  # the one two-state chain (rules.py)
 
 
 def four_state_chain(seed, link, n_steps: int, probs) -> np.ndarray:

@@ -70,6 +70,16 @@ def gilbert_bad_states(seed, link, n_steps: int, mean_loss, burst) -> np.ndarray
     drawn from the stationary distribution, so every step has the same marginal loss.
     """
     pi_b, g2b, b2g, _, _ = gilbert_params(mean_loss, burst)
+    return two_state_chain(seed, link, n_steps, pi_b, g2b, b2g)
+
+
+def two_state_chain(seed, link, n_steps: int, pi_b, g2b, b2g) -> np.ndarray:
+    """Bad-state flags (..., T) of two-state chains that move once per step: the one chain
+    every Gilbert-Elliott reading (SPEC's, the paper's persistence, netem's gemodel) runs.
+
+    Step 0 is drawn from the stationary distribution, so every step has the same marginal.
+    ``seed``, ``pi_b``, ``g2b``, ``b2g`` broadcast with ``link`` to the leading shape.
+    """
     u = uniform(np.asarray(seed)[..., None], P_GILBERT, np.asarray(link)[..., None],
                 np.arange(n_steps, dtype=np.uint64))
     lead = u.shape[:-1]
