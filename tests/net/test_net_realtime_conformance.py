@@ -18,13 +18,13 @@ COLUMNS = ("condition", "episode", "seed", "performance", "messages_per_step",
            "payload_bits_per_step", "wire_bytes_per_step", "sent_fraction")
 
 
-def test_realtime_equals_lockstep_or_is_flagged(no_orphans) -> None:
-    args = ("--task", "nav", "--method", "full", "--latency-ms", "200", "--async-steps", "1",
-            "--step-ms", "100", "--episodes", "3", "--concurrency", "6")
-    _, doc, _ = agentcomm_up(*args, "--clock", "realtime", "--no-record")
+def _realtime_against_lockstep(args: tuple[str, ...], channel: ChannelSettings) -> dict:
+    """``up --clock realtime`` of NAV/full, 3 episodes, against bench's lockstep run: every
+    episode that differs must be one the run flagged for timing.  Returns up's document."""
+    _, doc, _ = agentcomm_up("--task", "nav", "--method", "full", *args, "--episodes", "3",
+                             "--concurrency", "6", "--clock", "realtime", "--no-record")
     ref = run_bench(BenchSettings(tasks=("nav",), methods=("full",), episodes=3,
-                                  channel=ChannelSettings(latency_ms=200.0, async_steps=1,
-                                                          step_ms=100.0)))
+                                  channel=channel))
     assert len(doc["episodes"]) == len(ref.episodes) == 6
     differing, flagged = [], []
     for i, (rt, ls) in enumerate(zip(doc["episodes"], ref.episodes, strict=True)):
@@ -35,6 +35,13 @@ def test_realtime_equals_lockstep_or_is_flagged(no_orphans) -> None:
     print(f"realtime vs lockstep: differing {differing}, flagged {flagged}")
     assert set(differing) <= set(flagged), (differing, flagged)
     assert doc["fidelity_ok"] == (not flagged)
+    return doc
+
+
+def test_realtime_equals_lockstep_or_is_flagged(no_orphans) -> None:
+    _realtime_against_lockstep(
+        ("--latency-ms", "200", "--async-steps", "1", "--step-ms", "100"),
+        ChannelSettings(latency_ms=200.0, async_steps=1, step_ms=100.0))
 
 
 def test_realtime_duplicates_and_bit_errors_equal_lockstep_or_are_flagged(no_orphans) -> None:
@@ -42,20 +49,7 @@ def test_realtime_duplicates_and_bit_errors_equal_lockstep_or_are_flagged(no_orp
     second instances and flips payload bits): lockstep's results, or flagged."""
     # With this loss, each model changes the scores of the impaired episodes (a proxy that
     # ignored duplicates or bit errors would differ from lockstep here).
-    args = ("--task", "nav", "--method", "full", "--latency-ms", "100", "--loss", "0.6",
-            "--duplicate", "0.5", "--ber", "2e-4", "--step-ms", "100", "--episodes", "3",
-            "--concurrency", "6")
-    _, doc, _ = agentcomm_up(*args, "--clock", "realtime", "--no-record")
-    ref = run_bench(BenchSettings(tasks=("nav",), methods=("full",), episodes=3,
-                                  channel=ChannelSettings(latency_ms=100.0, loss=0.6,
-                                                          duplicate=0.5, ber=2e-4,
-                                                          step_ms=100.0)))
-    assert len(doc["episodes"]) == len(ref.episodes) == 6
-    differing, flagged = [], []
-    for i, (rt, ls) in enumerate(zip(doc["episodes"], ref.episodes, strict=True)):
-        if rt["timing_flagged"]:
-            flagged.append(i)
-        if any(rt[k] != getattr(ls, k) for k in COLUMNS):
-            differing.append(i)
-    print(f"realtime vs lockstep: differing {differing}, flagged {flagged}")
-    assert set(differing) <= set(flagged), (differing, flagged)
+    _realtime_against_lockstep(
+        ("--latency-ms", "100", "--loss", "0.6", "--duplicate", "0.5", "--ber", "2e-4",
+         "--step-ms", "100"),
+        ChannelSettings(latency_ms=100.0, loss=0.6, duplicate=0.5, ber=2e-4, step_ms=100.0))
