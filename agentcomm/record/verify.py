@@ -211,15 +211,17 @@ def _seeded(rec: Recording, g, ids: list[int], scratch: Path) -> list[EpisodeChe
         c = EpisodeCheck(e, seeds[j], settings[j].label(), g.recorded_method, "seeded",
                          recorded_scores=_scores(ep),
                          replayed_scores={k: float(v[j]) for k, v in result.scores.items()})
-        # An episode cut off (the recorder or proxy killed) is compared up to where its
-        # records end; its last step may be partly written.
-        cut = None if ep.end is not None else max(
-            (x["step"] for k in ("tx", "rx", "truth", "decisions") for x in getattr(ep, k)),
-            default=-1)
         for kind in ("tx", "rx", "truth", "decisions"):
             recorded = _strip(getattr(ep, kind))
             if kind == "decisions" and not recorded:
                 continue
+            # An episode cut off (the recorder or proxy killed) is compared, kind by kind, up
+            # to where that kind's records end, its last step possibly part-written: the
+            # streams reach the recorder apart (a networked run's decisions come up to 16
+            # steps at a time, after the copies), so one cut for all would miss a tail that
+            # was never written rather than changed.
+            cut = None if ep.end is not None else max((x["step"] for x in recorded),
+                                                      default=-1)
             replayed = _strip(getattr(rp, kind))
             if cut is not None:
                 replayed = [x for x in replayed if x["step"] <= cut]

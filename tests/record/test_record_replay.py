@@ -328,3 +328,56 @@ def test_a_timing_flagged_realtime_episode_is_explained_not_excused() -> None:
     assert not check(True, 45.0).host_changed and check(True, 45.0).ok
     diff = Difference(0, "/agentcomm/rx", {"step": 3}, {"delivered": 1}, None)
     assert not check(True, 40.0, [diff]).host_changed    # a record differs: not the host
+
+
+def test_an_episode_cut_off_is_compared_kind_by_kind_up_to_where_each_ends(tmp_path) -> None:
+    """A killed proxy leaves each stream's tail where it stood: a networked run's decisions
+    come up to 16 steps at a time after the copies, so they end earlier.  Replay compares each
+    kind up to its own last step; one cut for all read the unwritten decisions as missing."""
+    from agentcomm.record.reader import Recording
+    from agentcomm.record.trace import record_in_process
+    from agentcomm.record.verify import verify
+    from agentcomm.record.writer import Recorder
+    from agentcomm.settings import ChannelSettings
+    from agentcomm.tasks import make_task
+
+    class Cut(Recorder):
+        """Episode 0 as a killed proxy leaves it: copies and truth to step 20, decisions to
+        step 10, no end."""
+
+        def on_transmit(self, episode, step, *a):
+            if episode or step <= 20:
+                super().on_transmit(episode, step, *a)
+
+        def on_deliver(self, episode, step, *a):
+            if episode or step <= 20:
+                super().on_deliver(episode, step, *a)
+
+        def on_truth(self, episode, step, *a):
+            if episode or step <= 20:
+                super().on_truth(episode, step, *a)
+
+        def on_decisions(self, episode, step, *a):
+            if episode or step <= 10:
+                super().on_decisions(episode, step, *a)
+
+        def on_episode_end(self, episode, *a, **k):
+            if episode:
+                super().on_episode_end(episode, *a, **k)
+
+        def on_result(self, episode, *a):
+            if episode:
+                super().on_result(episode, *a)
+
+    path = tmp_path / "cut.mcap"
+    task = make_task("nav")
+    with Cut(path, run={"mode": "in-process"}) as rec:
+        record_in_process(task, make_method("full"), [ChannelSettings(loss=0.4)] * 2, [42, 43],
+                          path, recorder=rec)
+    loaded = Recording.load(path)
+    ep = loaded.episodes[0]
+    assert ep.end is None and max(d["step"] for d in ep.decisions) == 10
+    assert max(x["step"] for x in ep.tx) == 20
+    checks = {c.episode: c for c in verify(loaded).checks}
+    assert checks[0].ok and checks[0].compared["decisions"] > 0, checks[0].first()
+    assert checks[1].ok and checks[1].scores_match
