@@ -103,16 +103,32 @@ def _finish(proc: subprocess.Popen) -> dict:
     return json.loads(out)
 
 
-def test_set_mid_run_is_applied_recorded_and_replayed(tmp_path, no_orphans) -> None:
+@contextlib.contextmanager
+def _live_run(cwd: Path, episodes: int):
+    """A recorded ``up`` run whose control file exists and whose environment is known:
+    yields (run, up's process, the control file, the environment's pid).  On the way out
+    the environment is resumed (a test may have frozen it) and an unfinished ``up`` killed."""
     tag = os.environ["AGENTCOMM_TEST_TAG"]
     run = "live" + uuid.uuid4().hex[:8]
-    proc = _start(tmp_path, run, episodes=8)
+    proc = _start(cwd, run, episodes=episodes)
     env_pid = None
     try:
         ctl_file = control_file(run)
         _until("the control file", ctl_file.is_file, proc)
-        assert ctl_file.stat().st_mode & 0o777 == 0o600  # it holds the operator's key
         env_pid = _until("the environment", lambda: _env_pid(tag), proc)
+        yield run, proc, ctl_file, env_pid
+    finally:
+        if env_pid is not None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(env_pid, signal.SIGCONT)
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
+def test_set_mid_run_is_applied_recorded_and_replayed(tmp_path, no_orphans) -> None:
+    with _live_run(tmp_path, episodes=8) as (run, proc, ctl_file, env_pid):
+        assert ctl_file.stat().st_mode & 0o777 == 0o600  # it holds the operator's key
         while True:  # hold the run, whatever the load, with an episode past its first step
             _until("an episode in flight", lambda: _mid_way(ctl_file), proc)
             os.kill(env_pid, signal.SIGSTOP)
@@ -132,13 +148,6 @@ def test_set_mid_run_is_applied_recorded_and_replayed(tmp_path, no_orphans) -> N
         assert bad.returncode == 2 and "--loss" in bad.stderr and "range" in bad.stderr
         os.kill(env_pid, signal.SIGCONT)
         doc = _finish(proc)
-    finally:
-        if env_pid is not None:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(env_pid, signal.SIGCONT)
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
     assert len(doc["episodes"]) == 8
     assert not ctl_file.exists()  # removed with the run
 
@@ -173,14 +182,7 @@ def test_set_mid_run_is_applied_recorded_and_replayed(tmp_path, no_orphans) -> N
 
 
 def test_a_set_without_the_runs_key_is_refused_and_counted(tmp_path, no_orphans) -> None:
-    tag = os.environ["AGENTCOMM_TEST_TAG"]
-    run = "live" + uuid.uuid4().hex[:8]
-    proc = _start(tmp_path, run, episodes=2)
-    env_pid = None
-    try:
-        ctl_file = control_file(run)
-        _until("the control file", ctl_file.is_file, proc)
-        env_pid = _until("the environment", lambda: _env_pid(tag), proc)
+    with _live_run(tmp_path, episodes=2) as (run, proc, ctl_file, env_pid):
         os.kill(env_pid, signal.SIGSTOP)  # the run waits for us
         endpoint = json.loads(ctl_file.read_text())["connect"][0]
         _get(tmp_path, run)  # the proxy answers (the refusals below are its own)
@@ -197,13 +199,6 @@ def test_a_set_without_the_runs_key_is_refused_and_counted(tmp_path, no_orphans)
         assert _get(tmp_path, run)["overrides"] == {}  # nothing changed
         os.kill(env_pid, signal.SIGCONT)
         _finish(proc)
-    finally:
-        if env_pid is not None:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(env_pid, signal.SIGCONT)
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
     from agentcomm.record.reader import Recording
     from agentcomm.record.rejections import recorded_rejections
     path = tmp_path / "runs" / f"{run}.mcap"
