@@ -21,18 +21,31 @@ class SettingsError(ValueError):
     """A user-supplied setting is out of range or unknown; the message names the fix."""
 
 
+class RangeError(SettingsError):
+    """One setting's own value is out of its range or of the wrong type, whatever the other
+    settings are (``--loss 7``); ``flag`` names it.  Cross-setting refusals stay plain
+    :class:`SettingsError`, so a caller that checks one value alone can tell the two apart."""
+
+    def __init__(self, message: str, flag: str) -> None:
+        super().__init__(message)
+        self.flag = flag
+
+    def __reduce__(self) -> tuple[type, tuple[str, str]]:  # pickles whole (Dask workers)
+        return (type(self), (str(self), self.flag))
+
+
 def _check_range(name: str, value: float, lo: float, hi: float, flag: str) -> None:
     if not isinstance(value, (int, float)) or isinstance(value, bool) or math.isnan(value):
-        raise SettingsError(f"{flag} must be a number, got {value!r}")
+        raise RangeError(f"{flag} must be a number, got {value!r}", flag)
     if not lo <= value <= hi:
-        raise SettingsError(f"{flag} {value!r} is out of range: valid range is {lo} to {hi}")
+        raise RangeError(f"{flag} {value!r} is out of range: valid range is {lo} to {hi}", flag)
 
 
 def _check_int(name: str, value: int, lo: int, hi: int, flag: str) -> None:
     if not isinstance(value, int) or isinstance(value, bool):
-        raise SettingsError(f"{flag} must be a whole number of steps, got {value!r}")
+        raise RangeError(f"{flag} must be a whole number of steps, got {value!r}", flag)
     if not lo <= value <= hi:
-        raise SettingsError(f"{flag} {value!r} is out of range: valid range is {lo} to {hi}")
+        raise RangeError(f"{flag} {value!r} is out of range: valid range is {lo} to {hi}", flag)
 
 
 @dataclass(frozen=True)

@@ -279,3 +279,16 @@ def test_paper_under_a_file_is_refused_before_any_work(tmp_path):
     r = invoke(["paper", "--out", str(f / "paper"), "--episodes", "2"])
     assert r.exit_code == 2
     assert f"its parent {f} is a file" in one_error_line(r.stderr)
+
+
+def test_ctl_set_names_a_bad_value_before_looking_for_the_run(tmp_path, monkeypatch) -> None:
+    # No run is going: the bad value is still what the user must fix, so it is what is said.
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
+    r = invoke(["ctl", "--run", "nobody", "set", "--loss", "7"])
+    assert r.exit_code == 2, r.output
+    assert "--loss" in one_error_line(r.stderr) and "out of range" in r.stderr
+    # A value valid only beside the run's own settings is the proxy's to judge: here the
+    # missing run is what is said.
+    r = invoke(["ctl", "--run", "nobody", "set", "--burst", "0.5"])
+    assert r.exit_code == 2, r.output
+    assert "nobody" in one_error_line(r.stderr) and "out of range" not in r.stderr

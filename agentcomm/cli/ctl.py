@@ -126,6 +126,22 @@ def _ask(target: Target, op: str, values: dict[str, Any] | None = None) -> dict[
     return body
 
 
+def _check_alone(values: dict[str, Any]) -> None:
+    """Exit 2 on a value no channel can take (``--loss 7``) before looking for the run: the
+    mistake is the value, whether or not the run is found.  Only a value out of its own range
+    is refused here; one valid only beside the run's settings (``--burst`` needs a loss the
+    run may have) is left to the proxy, which checks it against every channel it changes."""
+    from agentcomm.channel.schedule import live_settings
+    from agentcomm.settings import ChannelSettings, RangeError, SettingsError
+    for name, value in sorted(values.items()):
+        try:
+            live_settings(ChannelSettings(), {name: value})
+        except RangeError as exc:
+            fail(str(exc))
+        except SettingsError:
+            pass
+
+
 def _print(body: dict[str, Any], as_json: bool, title: str) -> None:
     if as_json:
         sys.stdout.write(json.dumps(body) + "\n")
@@ -210,6 +226,7 @@ def register(app: typer.Typer) -> None:
             values = channel_values(**{g: flags[g] for g in given})
         except SettingsError as exc:
             fail(str(exc))
+        _check_alone(values)
         body = _ask(_target(*ctx.parent.obj), "set", values)
         _print(body, as_json, "channel of the proxy, changed")
 
