@@ -4,12 +4,14 @@ For every (task, number of agents) this runs ``agentcomm up --agents N`` (every 
 process, lockstep, method ``full``, no recording), samples the resident memory of every role
 process every 0.2 s, and checks the results against the in-process run.  It prints a table:
 wall time (start-up included), the environment's time for the episodes alone, time per step,
-messages through the proxy per second, and peak memory (all roles together, one agent, the
-proxy, the environment).
+messages through the proxy per second, peak memory (all roles together, one agent, the
+proxy, the environment), CPU time per step of each role (all agents together; start-up
+included) and the load average at the end of the run (the machine may be shared).
 
     python benchmarks/load_agents.py                       # 16, 32, 64 agents; NAV and CP
     python benchmarks/load_agents.py --agents 16 --task cp --episodes 1 --json
     python benchmarks/load_agents.py --agents 4 8 16 --clock realtime   # keeps real time?
+    python benchmarks/load_agents.py --agents 16 --task cp --episodes 1 --profile /tmp/prof
 
 Under ``--clock realtime`` (40 ms steps unless ``--step-ms``) each row also says whether the
 timing monitor found the run on time (``fidelity_ok``, agentcomm/protocol/fidelity.py) and
@@ -43,6 +45,15 @@ def rss_kib(pid: int) -> int:
     return 0
 
 
+def cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) the process ``pid`` has used so far."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
 def children(pid: int) -> dict[int, str]:
     """{pid: role} of the role processes whose parent is ``pid``."""
     out = {}
@@ -72,12 +83,22 @@ class MemorySampler(threading.Thread):
         self.peak_role: dict[str, int] = {}
         self.samples: list[tuple[float, int]] = []
         self.t0 = time.monotonic()
+        self.cpu: dict[int, tuple[str, float]] = {}  # pid -> (role, CPU s at its last sample)
+
+    def cpu_by_role(self) -> dict[str, float]:
+        """CPU seconds of every role (all agents together), start-up included, as last seen
+        (a role's CPU after its last sample, at most one period of it, is not counted)."""
+        out: dict[str, float] = {}
+        for role, s in self.cpu.values():
+            out[role] = out.get(role, 0.0) + s
+        return out
 
     def run(self) -> None:
         while not self.stop.wait(self.period):
             kids = children(self.pid)
             total = 0
             for pid, role in kids.items():
+                self.cpu[pid] = (role, max(cpu_s(pid), self.cpu.get(pid, (role, 0.0))[1]))
                 r = rss_kib(pid)
                 total += r
                 self.peak_role[role] = max(self.peak_role.get(role, 0), r)
@@ -157,10 +178,15 @@ def main() -> None:
     ap.add_argument("--json", action="store_true", help="one JSON line per run")
     ap.add_argument("--clock", default="lockstep", choices=["lockstep", "realtime"])
     ap.add_argument("--step-ms", type=float, default=40.0)
+    ap.add_argument("--profile", help="directory for one cProfile dump per role process "
+                    "(python -m pstats DIR/agents-PID.prof)")
     ap.add_argument("--no-shm", action="store_true",
                     help="Zenoh shared memory off in every role (a --zenoh-config file)")
     a = ap.parse_args()
     no_shm(a.no_shm)
+    if a.profile:
+        os.makedirs(a.profile, exist_ok=True)
+        os.environ["AGENTCOMM_PROFILE"] = os.path.abspath(a.profile)
     rows = []
     for task in a.task:
         from agentcomm.tasks import make_task
@@ -176,7 +202,11 @@ def main() -> None:
                    "ok": doc is not None,
                    "peak_rss_mib": round(mem.peak_total / 1024, 1),
                    "peak_rss_mib_by_role": {k: round(v / 1024, 1)
-                                            for k, v in sorted(mem.peak_role.items())}}
+                                            for k, v in sorted(mem.peak_role.items())},
+                   "cpu_ms_per_step_by_role": {
+                       k: round(1000 * v / (t.n_steps * a.episodes), 1)
+                       for k, v in sorted(mem.cpu_by_role().items())},
+                   "load_average": round(os.getloadavg()[0], 2)}
             if doc is not None:
                 run_s = doc.get("seconds") or 0.0
                 msgs = sum(e["messages_per_step"] for e in doc["episodes"]) * t.n_steps
@@ -200,6 +230,8 @@ def main() -> None:
                       f"{row.get('ms_per_step') or float('nan'):7.1f} ms/step, "
                       f"{row.get('messages_per_s') or 0:8,} msg/s, peak RSS "
                       f"{row['peak_rss_mib']:8.1f} MiB {row['peak_rss_mib_by_role']}, "
+                      f"CPU ms/step {row['cpu_ms_per_step_by_role']}, "
+                      f"load {row['load_average']}, "
                       f"equal {row.get('equal_in_process')}"
                       + (f", fidelity_ok {row.get('fidelity_ok')} ({row.get('flagged')} "
                          f"flagged, max lateness {row.get('max_lateness_ms') or 0:.0f} ms)"

@@ -2,11 +2,19 @@
 
     .venv/bin/python benchmarks/realtime_latency.py                  # both parts
     .venv/bin/python benchmarks/realtime_latency.py --part delay --latency-ms 100
+    .venv/bin/python benchmarks/realtime_latency.py --part delay --repeat 4 --compare
     .venv/bin/python benchmarks/realtime_latency.py --part agreement --episodes 12
 
 Part 1 (delay): ``agentcomm up --clock realtime --latency-ms L`` on NAV; an independent Zenoh
-subscriber sees every copy on ``tx/*`` and again on ``rx/*`` and prints the one-way delay
-error against L (p50, p99), and the clean transport's own delay (two loopback hops).
+subscriber sees every copy on ``tx/*`` and again on ``rx/*`` and prints the proxy's added
+delay beyond the emulated one (``rx - tx - L``: p50, p99), the same through the clean
+episodes (no hold), and, in the same run, the transport's own delay: a probe another session
+puts every 5 ms on a key the subscriber takes, through the same router (two loopback hops, as a copy
+makes from the proxy's hold to the subscriber).  ``--repeat N`` makes N short runs and
+prints the best (lowest p99; the machine is shared, and a quiet moment is what "idle"
+means); ``--compare`` alternates runs on the roles' epoll loop (``AGENTCOMM_EPOLL_LOOP=1``,
+asyncio's default: timers wake in whole milliseconds) and on their select loop
+(agentcomm/roles/loop.py).  Each line ends with the load average of the run.
 
 Part 2 (agreement): NAV under D4 async (in steps) through realtime and through the in-process
 bench; prints both means with their 95 % CIs and whether they overlap.
@@ -26,6 +34,7 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -40,16 +49,52 @@ from agentcomm.wire import Header, Kind
 UP = [sys.executable, "-m", "agentcomm.cli", "up"]
 
 
-def delay(latency_ms: float, episodes: int) -> None:
+@dataclass(frozen=True)
+class DelayFigures:
+    """Milliseconds: added delay (``rx - tx - L``) through the impaired and the clean
+    episodes, and the transport's own delay (the probe), each as (p50, p99)."""
+
+    added: tuple[float, float]
+    clean: tuple[float, float]
+    transport: tuple[float, float]
+    copies: int
+    load: float
+
+    def line(self, latency_ms: float) -> str:
+        return (f"added delay at --latency-ms {latency_ms:g}: p50 {self.added[0]:+.2f} ms, "
+                f"p99 {self.added[1]:+.2f} ms ({self.copies} copies); clean episodes p50 "
+                f"{self.clean[0]:.2f} p99 {self.clean[1]:.2f} ms; transport's own p50 "
+                f"{self.transport[0]:.2f} p99 {self.transport[1]:.2f} ms; load average "
+                f"{self.load:.2f}")
+
+
+def percentiles(ms: np.ndarray) -> tuple[float, float]:
+    return (float(np.percentile(ms, 50)), float(np.percentile(ms, 99))) if len(ms) else \
+        (float("nan"), float("nan"))
+
+
+def connect(endpoint: str):
+    """A client session to the router of ``up`` (it may not be listening yet)."""
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        try:
+            return open_session(endpoints(None, [endpoint], mode="client"))
+        except Exception:  # noqa: BLE001 - the router of `up` is not listening yet
+            time.sleep(0.1)
+    sys.exit("could not reach the router of agentcomm up")
+
+
+def delay(latency_ms: float, episodes: int, env: dict[str, str] | None = None) -> DelayFigures:
     run, endpoint = new_run_id(), f"tcp/127.0.0.1:{free_port()}"
     up = subprocess.Popen(
         UP + ["--task", "nav", "--method", "full", "--latency-ms", str(latency_ms),
               "--episodes", str(episodes), "--concurrency", str(episodes), "--clock",
               "realtime", "--run", run, "--listen", endpoint, "--json", "--no-record"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env={**os.environ, "COLUMNS": "200"})
+        env={**os.environ, "COLUMNS": "200", **(env or {})})
     sent: dict[tuple, float] = {}
-    delays: dict[str, list[float]] = {"clean": [], "latency": []}
+    delays: dict[str, list[float]] = {"clean": [], "latency": [], "probe": []}
+    probes: dict[int, float] = {}
     lock = threading.Lock()
 
     def on_sample(sample) -> None:
@@ -68,35 +113,65 @@ def delay(latency_ms: float, episodes: int) -> None:
                     cond = "clean" if h.episode < episodes else "latency"
                     delays[cond].append(now - sent.pop(ident))
 
-    deadline = time.monotonic() + 30
-    session = None
-    while session is None and time.monotonic() < deadline:
-        try:
-            session = open_session(endpoints(None, [endpoint], mode="client"))
-        except Exception:  # noqa: BLE001 - the router of `up` is not listening yet
-            time.sleep(0.1)
-    if session is None:
-        sys.exit("could not reach the router of agentcomm up")
+    def on_probe(sample) -> None:
+        now = time.monotonic()
+        with lock:
+            t = probes.pop(int(sample.payload.to_bytes()), None)
+            if t is not None:
+                delays["probe"].append(now - t)
+
+    session = connect(endpoint)
+    # The probe's publisher is a session of its own: Zenoh hands a session's own puts to its
+    # subscribers locally, without the router.
+    prober = connect(endpoint)
     base = Keys(run).base
+    load0 = os.getloadavg()[0]
     try:
+        probe_key = f"{base}/probe/{os.getpid()}"
         subs = [session.declare_subscriber(f"{base}/tx/*", on_sample),
-                session.declare_subscriber(f"{base}/rx/*", on_sample)]
+                session.declare_subscriber(f"{base}/rx/*", on_sample),
+                session.declare_subscriber(probe_key, on_probe)]
+        pub = prober.declare_publisher(probe_key, express=True)
+        n = 0
+        while up.poll() is None:  # the transport's own delay, beside the copies
+            with lock:
+                probes[n] = time.monotonic()
+            pub.put(str(n).encode())
+            n += 1
+            time.sleep(0.005)
         _, err = up.communicate(timeout=300)
+        pub.undeclare()
         for s in subs:
             s.undeclare()
     finally:
         session.close()
+        prober.close()
         if up.poll() is None:
             up.kill()
             up.communicate()
     if up.returncode != 0:
         sys.exit(f"agentcomm up failed: {err[-2000:]}")
     lat = np.array(delays["latency"]) * 1000.0
-    clean = np.array(delays["clean"]) * 1000.0
-    e = lat - latency_ms
-    print(f"one-way delay through the proxy at --latency-ms {latency_ms:g}: p50 error "
-          f"{np.percentile(e, 50):+.1f} ms, p99 error {np.percentile(e, 99):+.1f} ms "
-          f"(clean transport p50 {np.median(clean):.1f} ms; {len(lat)} copies)")
+    return DelayFigures(percentiles(lat - latency_ms),
+                        percentiles(np.array(delays["clean"]) * 1000.0),
+                        percentiles(np.array(delays["probe"]) * 1000.0), len(lat),
+                        max(load0, os.getloadavg()[0]))
+
+
+def delays(latency_ms: float, episodes: int, repeat: int, compare: bool) -> None:
+    loops = {"epoll loop": {"AGENTCOMM_EPOLL_LOOP": "1"}, "select loop": {}} if compare \
+        else {"": {}}
+    runs: dict[str, list[DelayFigures]] = {name: [] for name in loops}
+    for _ in range(repeat):
+        for name, env in loops.items():  # alternated: both see the same moments of load
+            f = delay(latency_ms, episodes, env)
+            runs[name].append(f)
+            print(f"{name + ': ' if name else ''}{f.line(latency_ms)}", flush=True)
+    if repeat > 1 or compare:
+        for name, figs in runs.items():
+            best = min(figs, key=lambda f: f.added[1])
+            print(f"best of {len(figs)}{' (' + name + ')' if name else ''}: "
+                  f"{best.line(latency_ms)}")
 
 
 def agreement(episodes: int) -> None:
@@ -121,9 +196,12 @@ def main() -> None:
     ap.add_argument("--part", choices=("delay", "agreement", "both"), default="both")
     ap.add_argument("--latency-ms", type=float, default=100.0)
     ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=1, help="short delay runs; the best is shown")
+    ap.add_argument("--compare", action="store_true",
+                    help="alternate the roles' epoll loop (before) and select loop (now)")
     a = ap.parse_args()
     if a.part in ("delay", "both"):
-        delay(a.latency_ms, a.episodes)
+        delays(a.latency_ms, a.episodes, a.repeat, a.compare)
     if a.part in ("agreement", "both"):
         agreement(max(a.episodes, 12))
 

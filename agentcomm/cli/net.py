@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import asyncio
 import json
 import os
 import sys
@@ -295,6 +294,7 @@ def env(
 
 
 def _run_role(coro):
+    from agentcomm.roles.loop import run
     from agentcomm.transport.runtime import RoleFailure
     from agentcomm.transport.session import NetError
     profile_dir = os.environ.get("AGENTCOMM_PROFILE")
@@ -303,11 +303,11 @@ def _run_role(coro):
             import cProfile
             prof = cProfile.Profile()
             try:
-                return prof.runcall(asyncio.run, coro)
+                return prof.runcall(run, coro)
             finally:
                 role = os.path.basename(os.path.dirname(os.path.abspath(sys.argv[0])))
                 prof.dump_stats(os.path.join(profile_dir, f"{role}-{os.getpid()}.prof"))
-        return asyncio.run(coro)
+        return run(coro)
     except (NetError, RoleFailure) as exc:
         fail(str(exc), 1)
     except KeyboardInterrupt:

@@ -87,7 +87,13 @@ class RealtimeChannel:
         self.t_now = -1                     # the last step transmitted
         self.t_now_at = 0.0                 # when it was transmitted
         self.landing: dict[int, set[int]] = {}  # step -> links a held copy is planned for
-        self.timers_set: set[TimerHandle] = set()
+        # Timer handles (a list: asyncio's handles hash by their time, and a step's copies
+        # share one, so a set of them cost a comparison with every other copy of the step).
+        self.timers_set: list[TimerHandle] = []
+        # Releases due at one time share one timer, in the order they were planned (as one
+        # timer each would fire them: the virtual clock is first in, first out at equal
+        # times); due time -> the releases' arguments.
+        self.due: dict[float, list[tuple]] = {}
         self.finished = False
         self.holds: list[float] = []        # every hold, in s (benchmarks read them)
         self.clock = StepClock(self.step_s)  # releases against the step clock (fidelity)
@@ -147,8 +153,7 @@ class RealtimeChannel:
                 hold = self.hold(t, int(arrival[li, c]))
                 lands = self.landing_step(t, hold)
                 self.landing.setdefault(lands, set()).add(int(li))
-                self.timers_set.add(self.timers.call_at(start + hold, self._release, int(li),
-                                                        t, int(c), v, start + hold, lands))
+                self._plan(start + hold, (int(li), t, int(c), v, start + hold, lands))
                 self.holds.append(hold)
         for h in self.channel.stale_repeats(0, t, self.landing.pop(t, set())):
             self._send(h.link, h.send_step, h.copy, h.content)
@@ -157,12 +162,24 @@ class RealtimeChannel:
             holds = [self.hold(s, int(a)) for arrivals in self._arrivals()
                      for s in range(self.n_steps) for a in arrivals[:, s].reshape(-1) if a >= 0]
             longest = max(holds, default=0.0)
-            self.timers_set.add(self.timers.call_at(start + longest + 0.01, self._finish))
+            self.timers_set.append(self.timers.call_at(start + longest + 0.01, self._finish))
 
     def _arrivals(self) -> list[np.ndarray]:
         """(L, T, C) delivery steps of every instance: copies, and duplicates if any."""
         ch = self.channel
         return [ch.arrival[0]] + ([ch.dup_arrival[0]] if ch.dup_arrival is not None else [])
+
+    def _plan(self, when: float, release: tuple) -> None:
+        """Release a copy at ``when`` (``release``: :meth:`_release`'s arguments)."""
+        group = self.due.get(when)
+        if group is None:
+            self.due[when] = group = []
+            self.timers_set.append(self.timers.call_at(when, self._release_due, when))
+        group.append(release)
+
+    def _release_due(self, when: float) -> None:
+        for release in self.due.pop(when, ()):
+            self._release(*release)
 
     def _release(self, li: int, send_step: int, c: int, values: np.ndarray, due: float,
                  lands: int) -> None:

@@ -8,6 +8,7 @@ import asyncio
 from collections.abc import Callable
 from typing import Any
 
+from agentcomm.protocol.hooks import NullObserver
 from agentcomm.protocol.lockstep import EpisodeSpec
 from agentcomm.protocol.realtime import DEADLINE, RealtimeChannel, RealtimeReceiver
 
@@ -49,8 +50,10 @@ def proxy_episode(spec: EpisodeSpec, proxy: Any) -> RealtimeChannel:
     def on_finish() -> None:
         proxy.finish(spec.episode, episode)
 
+    # Nothing to build per release when nothing records deliveries (``--no-record``).
+    counts = getattr(type(proxy.observer), "on_deliver", None) is not NullObserver.on_deliver
     episode = RealtimeChannel(spec, LoopTimers(proxy.rt.loop), send, on_transmit, on_finish,
-                              on_deliver, proxy.rt.queue_depth)
+                              on_deliver if counts else None, proxy.rt.queue_depth)
     return episode
 
 
