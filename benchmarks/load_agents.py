@@ -6,7 +6,8 @@ process every 0.2 s, and checks the results against the in-process run.  It prin
 wall time (start-up included), the environment's time for the episodes alone, time per step,
 messages through the proxy per second, peak memory (all roles together, one agent, the
 proxy, the environment), CPU time per step of each role (all agents together; start-up
-included) and the load average at the end of the run (the machine may be shared).
+included; with ``--steady``, without it: the difference to a one-episode run) and the load
+average at the end of the run (the machine may be shared).
 
     python benchmarks/load_agents.py                       # 16, 32, 64 agents; NAV and CP
     python benchmarks/load_agents.py --agents 16 --task cp --episodes 1 --json
@@ -178,6 +179,9 @@ def main() -> None:
     ap.add_argument("--json", action="store_true", help="one JSON line per run")
     ap.add_argument("--clock", default="lockstep", choices=["lockstep", "realtime"])
     ap.add_argument("--step-ms", type=float, default=40.0)
+    ap.add_argument("--steady", action="store_true",
+                    help="also run each with one episode: CPU per step without start-up, "
+                    "from the difference (needs --episodes > 1)")
     ap.add_argument("--profile", help="directory for one cProfile dump per role process "
                     "(python -m pstats DIR/agents-PID.prof)")
     ap.add_argument("--no-shm", action="store_true",
@@ -197,6 +201,15 @@ def main() -> None:
                  str(a.episodes), "--concurrency", str(a.concurrency), "--timeout", "120",
                  "--clock", a.clock, "--step-ms", str(a.step_ms)],
                 a.timeout)
+            steady = None
+            if a.steady and a.episodes > 1:  # the same with one episode: start-up's CPU
+                _, _, _, mem1 = run_up(
+                    ["--task", task, "--method", "full", "--agents", str(n), "--episodes", "1",
+                     "--timeout", "120", "--clock", a.clock, "--step-ms", str(a.step_ms)],
+                    a.timeout)
+                one, all_ = mem1.cpu_by_role(), mem.cpu_by_role()
+                steady = {k: round(1000 * (all_[k] - one.get(k, 0.0))
+                                   / (t.n_steps * (a.episodes - 1)), 1) for k in sorted(all_)}
             row = {"task": task, "agents": n, "episodes": a.episodes,
                    "steps": t.n_steps * a.episodes, "wall_s": round(wall, 2),
                    "ok": doc is not None,
@@ -206,6 +219,7 @@ def main() -> None:
                    "cpu_ms_per_step_by_role": {
                        k: round(1000 * v / (t.n_steps * a.episodes), 1)
                        for k, v in sorted(mem.cpu_by_role().items())},
+                   "cpu_ms_per_step_steady": steady,
                    "load_average": round(os.getloadavg()[0], 2)}
             if doc is not None:
                 run_s = doc.get("seconds") or 0.0
@@ -230,7 +244,8 @@ def main() -> None:
                       f"{row.get('ms_per_step') or float('nan'):7.1f} ms/step, "
                       f"{row.get('messages_per_s') or 0:8,} msg/s, peak RSS "
                       f"{row['peak_rss_mib']:8.1f} MiB {row['peak_rss_mib_by_role']}, "
-                      f"CPU ms/step {row['cpu_ms_per_step_by_role']}, "
+                      f"CPU ms/step {row['cpu_ms_per_step_by_role']}"
+                      + (f" (without start-up {steady})" if steady else "") + ", "
                       f"load {row['load_average']}, "
                       f"equal {row.get('equal_in_process')}"
                       + (f", fidelity_ok {row.get('fidelity_ok')} ({row.get('flagged')} "

@@ -31,6 +31,7 @@ import secrets
 import struct
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 from agentcomm.wire import (
     AUTH_VERSION,
@@ -120,6 +121,7 @@ class Route:
     recipients: tuple[str, ...] | None
 
 
+@lru_cache(maxsize=4096)  # a pure function of the key; every message asks (seal and open)
 def route(suffix: str) -> Route:
     """The route of a key expression below ``agentcomm/<run>/`` (``tx/3``, ``ctl/start``)."""
     parts = suffix.split("/")
