@@ -47,14 +47,17 @@ from agentcomm.transport.session import endpoints, free_port, open_session
 from agentcomm.wire import Header, Kind
 
 UP = [sys.executable, "-m", "agentcomm.cli", "up"]
+STEP_MS = 40.0
 
 
 @dataclass(frozen=True)
 class DelayFigures:
-    """Milliseconds: added delay (``rx - tx - L``) through the impaired and the clean
-    episodes, and the transport's own delay (the probe), each as (p50, p99)."""
+    """Milliseconds, each as (p50, p99): added delay (``rx - tx - L``) of the impaired
+    episodes, the same against the step clock (``rx - (step start + L)``), delay through the
+    clean episodes, and the transport's own delay (the probe)."""
 
     added: tuple[float, float]
+    scheduled: tuple[float, float]
     clean: tuple[float, float]
     transport: tuple[float, float]
     copies: int
@@ -62,7 +65,9 @@ class DelayFigures:
 
     def line(self, latency_ms: float) -> str:
         return (f"added delay at --latency-ms {latency_ms:g}: p50 {self.added[0]:+.2f} ms, "
-                f"p99 {self.added[1]:+.2f} ms ({self.copies} copies); clean episodes p50 "
+                f"p99 {self.added[1]:+.2f} ms ({self.copies} copies; against the step "
+                f"clock p50 {self.scheduled[0]:+.2f} p99 {self.scheduled[1]:+.2f} ms); clean "
+                f"episodes p50 "
                 f"{self.clean[0]:.2f} p99 {self.clean[1]:.2f} ms; transport's own p50 "
                 f"{self.transport[0]:.2f} p99 {self.transport[1]:.2f} ms; load average "
                 f"{self.load:.2f}")
@@ -89,12 +94,15 @@ def delay(latency_ms: float, episodes: int, env: dict[str, str] | None = None) -
     up = subprocess.Popen(
         UP + ["--task", "nav", "--method", "full", "--latency-ms", str(latency_ms),
               "--episodes", str(episodes), "--concurrency", str(episodes), "--clock",
-              "realtime", "--run", run, "--listen", endpoint, "--json", "--no-record"],
+              "realtime", "--step-ms", str(STEP_MS), "--run", run, "--listen", endpoint,
+              "--json", "--no-record"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**os.environ, "COLUMNS": "200", **(env or {})})
     sent: dict[tuple, float] = {}
     delays: dict[str, list[float]] = {"clean": [], "latency": [], "probe": []}
     probes: dict[int, float] = {}
+    ends: dict[tuple[int, int], float] = {}           # (episode, step) -> last END_OF_STEP
+    released: list[tuple[int, int, float]] = []       # (episode, send step, seen on rx)
     lock = threading.Lock()
 
     def on_sample(sample) -> None:
@@ -103,6 +111,9 @@ def delay(latency_ms: float, episodes: int, env: dict[str, str] | None = None) -
         key = str(sample.key_expr)
         for msg in (unpack_frame(raw) if is_frame(raw) else [raw]):
             h = Header.unpack(msg)
+            if h.kind is Kind.END_OF_STEP and "/tx/" in key:
+                with lock:  # the proxy runs a step when its last sender has ended it
+                    ends[(h.episode, h.stamp)] = now
             if h.kind is not Kind.DATA:
                 continue
             ident = (h.episode, h.sender, h.receiver, h.stamp, h.copy)
@@ -112,6 +123,8 @@ def delay(latency_ms: float, episodes: int, env: dict[str, str] | None = None) -
                 elif ident in sent:  # plan order: the clean episodes, then the impaired
                     cond = "clean" if h.episode < episodes else "latency"
                     delays[cond].append(now - sent.pop(ident))
+                    if cond == "latency":
+                        released.append((h.episode, h.stamp, now))
 
     def on_probe(sample) -> None:
         now = time.monotonic()
@@ -152,7 +165,15 @@ def delay(latency_ms: float, episodes: int, env: dict[str, str] | None = None) -
     if up.returncode != 0:
         sys.exit(f"agentcomm up failed: {err[-2000:]}")
     lat = np.array(delays["latency"]) * 1000.0
-    return DelayFigures(percentiles(lat - latency_ms),
+    # Against the step clock (agentcomm/protocol/fidelity.py StepClock): the proxy holds a
+    # copy from its step's nominal start, the earliest offset at which it saw a step begin
+    # (here: the steps' last END_OF_STEP as seen on tx), not from when this copy came.
+    t0: dict[int, float] = {}
+    for (e, t), at in ends.items():
+        t0[e] = min(t0.get(e, at), at - t * STEP_MS / 1000.0)
+    sched = np.array([(at - t0[e] - t * STEP_MS / 1000.0) * 1000.0 - latency_ms
+                      for e, t, at in released if e in t0])
+    return DelayFigures(percentiles(lat - latency_ms), percentiles(sched),
                         percentiles(np.array(delays["clean"]) * 1000.0),
                         percentiles(np.array(delays["probe"]) * 1000.0), len(lat),
                         max(load0, os.getloadavg()[0]))
