@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import os
 import selectors
+import sys
 from collections.abc import Coroutine
 from typing import Any, TypeVar
 
@@ -31,8 +32,26 @@ def precise_loop() -> asyncio.AbstractEventLoop:
 
 def run(coro: Coroutine[Any, Any, T]) -> T:
     """``asyncio.run(coro)`` on :func:`precise_loop`."""
-    with asyncio.Runner(loop_factory=precise_loop) as runner:
-        return runner.run(coro)
+    if sys.version_info >= (3, 11):
+        with asyncio.Runner(loop_factory=precise_loop) as runner:
+            return runner.run(coro)
+    # Python 3.10 has no Runner: install the loop as asyncio.run would, and tear it down the
+    # same way (cancel what is left, finish async generators) so no task outlives the role.
+    loop = precise_loop()
+    try:
+        asyncio.set_event_loop(loop)
+        return loop.run_until_complete(coro)
+    finally:
+        try:
+            left = asyncio.all_tasks(loop)
+            for task in left:
+                task.cancel()
+            if left:
+                loop.run_until_complete(asyncio.gather(*left, return_exceptions=True))
+            loop.run_until_complete(loop.shutdown_asyncgens())
+        finally:
+            asyncio.set_event_loop(None)
+            loop.close()
 
 
 __all__ = ["precise_loop", "run"]

@@ -1,0 +1,51 @@
+"""The event loop the role processes run on (agentcomm.roles.loop, issue 11): a selector loop
+on ``select()``, whose timeouts are microseconds, not epoll's whole milliseconds; the run
+leaves no task behind.  Timing itself is measured in benchmarks/realtime_latency.py."""
+
+from __future__ import annotations
+
+import asyncio
+import selectors
+import sys
+
+import pytest
+
+from agentcomm.roles import loop
+
+
+async def _selector_and_result() -> tuple[type, int]:
+    running = asyncio.get_running_loop()
+    return type(running._selector), 7  # type: ignore[attr-defined]
+
+
+def test_roles_run_on_select_and_get_the_coroutines_result(monkeypatch) -> None:
+    monkeypatch.delenv("AGENTCOMM_EPOLL_LOOP", raising=False)
+    assert loop.run(_selector_and_result()) == (selectors.SelectSelector, 7)
+
+
+def test_the_comparison_switch_gives_asyncios_default_loop(monkeypatch) -> None:
+    monkeypatch.setenv("AGENTCOMM_EPOLL_LOOP", "1")
+    kind, _ = loop.run(_selector_and_result())
+    assert kind is type(selectors.DefaultSelector())
+
+
+@pytest.mark.parametrize("python", [(3, 10, 0), sys.version_info[:3]])
+def test_tasks_left_running_are_cancelled_at_the_end(monkeypatch, python) -> None:
+    # The 3.10 path (no asyncio.Runner) must tear down as asyncio.run does.
+    monkeypatch.setattr(sys, "version_info", python)
+    cancelled = []
+
+    async def forever() -> None:
+        try:
+            await asyncio.Event().wait()
+        except asyncio.CancelledError:
+            cancelled.append(True)
+            raise
+
+    async def main() -> int:
+        asyncio.get_running_loop().create_task(forever())
+        await asyncio.sleep(0)
+        return 3
+
+    assert loop.run(main()) == 3
+    assert cancelled == [True]
