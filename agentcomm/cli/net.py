@@ -237,7 +237,11 @@ def up(
     else:
         nxt = "agentcomm up ... without --no-record, then agentcomm analyze runs/RUN.mcap"
     explain(results, next_step=nxt, recording=record)
-    err.print(f"{len(results.episodes)} episodes through {len(outcome.processes)} processes "
+    ran = len(plan_episodes(results.settings))
+    rows = "" if ran == len(results.episodes) else (
+        f" for {len(results.episodes)} result rows (a method that sends nothing runs once for "
+        "every condition)")
+    err.print(f"{ran} episodes through {len(outcome.processes)} processes{rows} "
               f"in {results.seconds:.2f} s (run {opts.run}); {timing_line(fidelity, clock)}")
     if record is not None and "proxy" in wanted:
         err.print(f"recorded {rec.recording_doc(record)['files_text']}")

@@ -3,6 +3,7 @@ with the facts its result row needs; and merging what the roles were started wit
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -23,24 +24,85 @@ class PlannedEpisode:
     index: int  # episode index e within its condition
 
 
-def plan_episodes(settings: BenchSettings, *, clock: str = "lockstep",
-                  truth: bool = False) -> list[PlannedEpisode]:
-    """Every episode of ``settings`` in the order ``run_bench`` reports them; episode ids are
-    positions in this list."""
-    out: list[PlannedEpisode] = []
+@dataclass(frozen=True)
+class ReportedRow:
+    """One row of the results, in ``bench`` order: the planned episode whose result it is,
+    under the condition it is reported for (a silent method's episode stands for all)."""
+
+    episode: int
+    condition: Condition
+    label: str
+
+
+def silent(method: str, params: dict[str, Any]) -> bool:
+    """Whether a registry method sends nothing (``copies == 0``, no-comm): its episodes are the
+    same under every impairment, so they run once, on a quiet channel, as in ``run_bench``.
+    A user's method (``package.module:Class``) is not imported here (the environment and proxy
+    hosts of a LAN run need not have it), so it runs under every condition."""
+    if ":" in method:
+        return False
+    from agentcomm.methods import make_method
+    return make_method(method, **params).copies == 0
+
+
+def _layout(settings: BenchSettings, clock: str, truth: bool
+            ) -> tuple[list[PlannedEpisode], list[ReportedRow]]:
+    planned: list[PlannedEpisode] = []
+    rows: list[ReportedRow] = []
     conditions = settings.conditions()
+    seeds = settings.seeds()
+    quiet = ChannelSettings(step_ms=settings.channel.step_ms)  # run_bench's silent channel
     for task in settings.tasks:
         for method in settings.methods:
-            for cond in conditions:
-                for e, seed in enumerate(settings.seeds()):
+            params = settings.method_params.get(method, {})
+            once = silent(method, params) and len(conditions) > 1
+            first: list[int] = []
+            for ci, cond in enumerate(conditions):
+                for e, seed in enumerate(seeds):
+                    if once and ci > 0:
+                        rows.append(ReportedRow(first[e], cond, cond.label))
+                        continue
+                    channel = quiet if once else cond.channel
                     spec = EpisodeSpec(
-                        episode=len(out), seed=seed, task=task, n_agents=settings.n_agents,
-                        method=method, settings=cond.channel,
+                        episode=len(planned), seed=seed, task=task,
+                        n_agents=settings.n_agents, method=method, settings=channel,
                         task_params=settings.task_params.get(task, {}),
-                        method_params=settings.method_params.get(method, {}),
-                        truth=truth, clock=clock, step_ms=cond.channel.step_ms,
-                        policy=settings.policy)
-                    out.append(PlannedEpisode(spec, cond, cond.label, e))
+                        method_params=params, truth=truth, clock=clock,
+                        step_ms=channel.step_ms, policy=settings.policy)
+                    first.append(spec.episode)
+                    rows.append(ReportedRow(spec.episode, cond, cond.label))
+                    planned.append(PlannedEpisode(spec, cond, cond.label, e))
+    return planned, rows
+
+
+def plan_episodes(settings: BenchSettings, *, clock: str = "lockstep",
+                  truth: bool = False) -> list[PlannedEpisode]:
+    """The episodes a networked run of ``settings`` runs, in the order ``run_bench`` reports
+    them; episode ids are positions in this list.  A silent method (no-comm) runs once per
+    seed, not once per condition (:func:`silent`); :func:`report_rows` reports it under each."""
+    return _layout(settings, clock, truth)[0]
+
+
+def report_rows(settings: BenchSettings) -> list[ReportedRow]:
+    """The rows of the results of ``settings``, in ``run_bench`` order (one per condition and
+    seed), each naming the planned episode that gives its result."""
+    return _layout(settings, "lockstep", False)[1]
+
+
+def report(settings: BenchSettings, records: Mapping[int, EpisodeRecord]) -> list[EpisodeRecord]:
+    """The result rows from the records of the planned episodes (by episode id): a silent
+    method's record is copied under each condition, as ``run_bench`` does.  A row whose
+    episode has no record (a run cut short) is left out."""
+    out = []
+    for row in report_rows(settings):
+        rec = records.get(row.episode)
+        if rec is None:
+            continue
+        c = row.condition
+        if (rec.impairment, rec.level, rec.condition) != (c.impairment, c.level, row.label):
+            rec = replace(rec, impairment=c.impairment, level=c.level, severity=c.severity,
+                          condition=row.label)
+        out.append(rec)
     return out
 
 

@@ -32,7 +32,13 @@ from agentcomm.bench.sweep import BenchResults, EpisodeRecord, summarize_records
 from agentcomm.protocol.codec import unpack_array
 from agentcomm.protocol.fidelity import EpisodeFidelity, slack_ms, step_overran
 from agentcomm.protocol.lockstep import PROXY, EnvEpisode, ProtocolError, control
-from agentcomm.protocol.plan import merge_claims, needs_coordinator, plan_episodes, record_of
+from agentcomm.protocol.plan import (
+    merge_claims,
+    needs_coordinator,
+    plan_episodes,
+    record_of,
+    report,
+)
 from agentcomm.protocol.text import printable
 from agentcomm.roles.faults import ProxyLost, ProxyRestart
 from agentcomm.transport.runtime import RoleConfig, RoleFailure, Runtime, log
@@ -370,6 +376,8 @@ class Environment:
             await asyncio.sleep(HEARTBEAT_S)
 
     async def run_all(self, truth: bool) -> list[EpisodeRecord]:
+        """Run the planned episodes; the result rows, a silent method's under each condition
+        (agentcomm.protocol.plan.report)."""
         planned = plan_episodes(self.settings, clock=self.clock, truth=truth)
         self.total = len(planned)
         records: list[EpisodeRecord | None] = [None] * len(planned)
@@ -403,7 +411,7 @@ class Environment:
             beat.cancel()
             binder.cancel()
             stop.cancel()
-        return [r for r in records if r is not None]
+        return report(self.settings, {i: r for i, r in enumerate(records) if r is not None})
 
 
 def _jsonable(d: dict[str, Any]) -> dict[str, Any]:
@@ -446,8 +454,10 @@ async def run(config: RoleConfig) -> tuple[int, BenchResults | None]:
                                                  {"role": "env", "message": msg}))
             return 1, None
         results = BenchResults(settings, records, summarize_records(records), seconds)
+        # The episodes run, each of which sent up one ctl/result (fewer than the result rows
+        # when a silent method's stand for every condition).
         rt.put(rt.keys.ctl("finished"), control(0, 0, ENVIRONMENT, BROADCAST, {
-            "episodes": len(records), "seconds": seconds}))
+            "episodes": env.total, "seconds": seconds}))
         if opts.get("stop_roles", True):
             rt.put(rt.keys.ctl("stop"), control(0, 0, ENVIRONMENT, BROADCAST, {}))
         log(config.label, f"{len(records)} episodes in {seconds:.2f} s")

@@ -43,7 +43,7 @@ from agentcomm.protocol.auth import (
 )
 from agentcomm.protocol.clock import WallClock
 from agentcomm.protocol.live import control_file_text
-from agentcomm.protocol.plan import needs_coordinator, plan_episodes
+from agentcomm.protocol.plan import needs_coordinator, plan_episodes, report
 from agentcomm.protocol.text import printable
 from agentcomm.protocol.watch import ChildExit, RunWatch
 from agentcomm.transport.keys import ROLES
@@ -364,7 +364,7 @@ class Supervisor:
 
     def _success(self) -> UpOutcome:
         settings = BenchSettings.from_dict(self.plan) if self.plan else self.opts.settings
-        records = [self.records[k] for k in sorted(self.records)]
+        records = report(settings, self.records)  # a silent method's under each condition
         seconds = float(self.finished.get("seconds", 0.0)) if self.finished else 0.0
         return UpOutcome(0, "", BenchResults(settings, records, summarize_records(records),
                                              seconds))

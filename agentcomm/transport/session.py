@@ -102,6 +102,11 @@ class Endpoints:
         c.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
         c.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
         c.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast))
+        if not self.multicast and json.loads(c.get_json("scouting/delay")) is None:
+            # Zenoh's open sleeps scouting/delay (500 ms) at the end of a router's start-up
+            # for scouted peers to turn up; with multicast off none can, and `up` opens its
+            # router before it starts any role, so that was half a second of every run.
+            c.insert_json5("scouting/delay", "0")
         lease = self.lease_ms or lease_ms()
         c.insert_json5("transport/link/tx/lease", json.dumps(lease))
         c.insert_json5("transport/link/tx/keep_alive", json.dumps(KEEP_ALIVE))
