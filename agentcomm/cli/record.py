@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.markup import escape
@@ -18,7 +18,10 @@ from rich.table import Table
 from agentcomm.cli.output import err, fail, out
 from agentcomm.paths import OutputPathError, check_output_file
 from agentcomm.record import schemas as S
-from agentcomm.record.reader import Recording, RecordingError, ScanStatus, messages
+
+# The reader (mcap) loads in the commands that read: `up` and every role import this module.
+if TYPE_CHECKING:
+    from agentcomm.record.reader import Recording, ScanStatus
 
 File = Annotated[Path, typer.Argument(help="an agentcomm .mcap recording", show_default=False)]
 
@@ -103,6 +106,7 @@ def _warn_unfinished(path: Path, status: ScanStatus) -> None:
 
 
 def _load(path: Path, *, wire: bool = False, quiet: bool = False) -> Recording:
+    from agentcomm.record.reader import Recording, RecordingError
     try:
         rec = Recording.load(path, wire=wire)
     except RecordingError as exc:
@@ -297,6 +301,7 @@ def inspect(
     A bridge recording lists its samples (filter by --key, --event: delivered, delayed,
     dropped, loss, queue, blocked, unsent, late).
     """
+    from agentcomm.record.reader import RecordingError, ScanStatus, messages
     if fmt not in ("table", "ndjson"):
         fail(f"--format {fmt!r}: choose table or ndjson")
     if limit is not None and limit < 1:
@@ -570,6 +575,7 @@ def _check_all(path: Path, rec: Recording, episodes: set[int] | None, as_json: b
 def _play(path: Path, rate: float, loop: bool, start_offset: float, run: str | None,
           connect: list[str] | None, listen: list[str] | None) -> None:
     from agentcomm.record.play import PlayError, play
+    from agentcomm.record.reader import RecordingError
 
     if rate <= 0:
         fail(f"--rate {rate} must be > 0")
@@ -743,6 +749,7 @@ def recover(
 
     Every complete chunk is kept (a recorder killed with kill -9 loses about a second).
     """
+    from agentcomm.record.reader import RecordingError
     from agentcomm.record.recover import default_output
     from agentcomm.record.recover import recover as do_recover
 

@@ -4,10 +4,21 @@ tags and recovery (docs/recording.md)."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from agentcomm.record.options import RecordOptions
-from agentcomm.record.writer import Recorder
+
+if TYPE_CHECKING:
+    from agentcomm.record.writer import Recorder
+
+
+def __getattr__(name: str) -> Any:
+    # The writer (mcap, the scene's templates) loads when asked for: every role process and
+    # `up` itself import this package (schemas, options) but only the proxy writes (issue 15).
+    if name == "Recorder":
+        from agentcomm.record.writer import Recorder
+        return Recorder
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def default_path(run: str) -> Path:
@@ -18,6 +29,7 @@ def make_proxy_observer(run: str, path: str | Path | None = None,
                         options: RecordOptions | None = None, **meta: Any) -> Recorder:
     """The factory ``agentcomm proxy --record PATH`` loads (agentcomm/protocol/hooks.py): a Recorder
     writing ``path`` (default ``runs/<run>.mcap``), stamped with wall-clock time."""
+    from agentcomm.record.writer import Recorder
     target = Path(path) if path else default_path(run)
     live = None
     if options is not None and options.live is not None:

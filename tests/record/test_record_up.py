@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 
 from agentcomm.cli import app
 from agentcomm.record.reader import Recording
+from agentcomm.settings import ChannelSettings
 
 pytestmark = [pytest.mark.net, pytest.mark.slow]
 
@@ -34,7 +35,12 @@ def test_up_records_by_default_and_the_file_replays(tmp_path):
     assert path.exists()
     rec = Recording.load(path)
     assert rec.status.finished and rec.run["mode"] == "networked" and rec.run["run"] == "rectest"
-    assert len(rec.episodes) == 3 * 5 * 2  # tasks x methods x (clean, condition)
+    # tasks x (methods that send x (clean, condition) + no-comm once: it sends nothing, so it
+    # runs once, on a quiet channel, and is reported under each condition, as in bench)
+    assert len(rec.episodes) == 3 * (4 * 2 + 1)
+    silent = [ep for ep in rec.episodes.values() if ep.start["method"]["name"] == "no-comm"]
+    assert len(silent) == 3
+    assert all(ChannelSettings.from_dict(ep.start["channel"]).is_clean() for ep in silent)
     for ep in rec.episodes.values():
         task, method = ep.start["task"]["name"], ep.start["method"]["name"]
         assert ep.end["scores"]["performance"] is not None
@@ -49,11 +55,11 @@ def test_up_records_by_default_and_the_file_replays(tmp_path):
     res = runner.invoke(app, ["info", str(path)])
     assert res.exit_code == 0, res.output
     assert "latency_ms=40.0,loss=0.3,stale_steps=2" in res.stdout
-    assert "30 in 30 conditions" in res.stdout
+    assert "27 in 27 conditions" in res.stdout
     res = runner.invoke(app, ["replay", str(path), "--json"])
     assert res.exit_code == 0, res.output
     eps = json.loads(res.stdout)["episodes"]
-    assert len(eps) == 30 and all(e["match"] for e in eps)
+    assert len(eps) == 27 and all(e["match"] for e in eps)
     res = runner.invoke(app, ["analyze", str(path), "--json", "--no-tags-file"])
     assert res.exit_code == 0, res.output
     doc = json.loads(res.stdout)

@@ -1,0 +1,63 @@
+"""A networked run's plan (issue 15): a method that sends nothing runs once per seed, on a quiet
+channel, and its result is reported under every condition, so the rows equal ``run_bench``'s
+(which skips the same repeats) while fewer episodes go through the processes."""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+
+from agentcomm.bench.conditions import BenchSettings
+from agentcomm.bench.sweep import run_bench
+from agentcomm.protocol.lockstep import run_episode_in_memory
+from agentcomm.protocol.plan import plan_episodes, record_of, report, report_rows
+from agentcomm.settings import ChannelSettings
+
+
+def _networked_rows(settings: BenchSettings) -> list[dict]:
+    """The rows a networked run reports: each planned episode through the wire messages of
+    every role (in memory), its record, then :func:`report`."""
+    records = {}
+    for p in plan_episodes(settings):
+        scores, load = run_episode_in_memory(p.spec)
+        records[p.spec.episode] = record_of(p, scores, load)
+    return [asdict(r) for r in report(settings, records)]
+
+
+def test_no_comm_runs_once_and_is_reported_under_every_condition():
+    s = BenchSettings(tasks=("nav",), methods=("full", "no-comm"),
+                      channel=ChannelSettings(loss=0.8), episodes=2)
+    planned = plan_episodes(s)
+    assert [(p.spec.method, p.spec.settings.is_clean()) for p in planned] == [
+        ("full", True), ("full", True), ("full", False), ("full", False),
+        ("no-comm", True), ("no-comm", True)]
+    assert [p.spec.episode for p in planned] == list(range(6))
+    rows = report_rows(s)
+    assert [(r.episode, r.label) for r in rows] == [
+        (0, "clean"), (1, "clean"), (2, "loss=0.8"), (3, "loss=0.8"),
+        (4, "clean"), (5, "clean"), (4, "loss=0.8"), (5, "loss=0.8")]
+    assert _networked_rows(s) == [asdict(r) for r in run_bench(s).episodes]
+
+
+def test_a_sweep_reports_no_comm_at_every_level_as_bench_does():
+    s = BenchSettings(tasks=("search",), methods=("no-comm",), sweep=("latency",), episodes=1)
+    assert len(plan_episodes(s)) == 1 and len(report_rows(s)) == 11
+    assert _networked_rows(s) == [asdict(r) for r in run_bench(s).episodes]
+
+
+def test_one_condition_or_a_sending_method_plans_every_episode():
+    alone = BenchSettings(tasks=("nav",), methods=("no-comm",), episodes=3)
+    assert [p.spec.settings for p in plan_episodes(alone)] == [c.channel for c in
+                                                                alone.conditions()] * 3
+    sending = BenchSettings(tasks=("nav",), methods=("event", "resilient"),
+                            channel=ChannelSettings(latency_ms=80.0), episodes=2)
+    assert len(plan_episodes(sending)) == len(report_rows(sending)) == 8
+    assert [r.episode for r in report_rows(sending)] == list(range(8))
+
+
+def test_a_cut_short_run_reports_only_the_rows_it_has():
+    s = BenchSettings(tasks=("nav",), methods=("no-comm",), channel=ChannelSettings(loss=0.5),
+                      episodes=2)
+    p = plan_episodes(s)[1]
+    scores, load = run_episode_in_memory(p.spec)
+    got = report(s, {1: record_of(p, scores, load)})
+    assert [(r.condition, r.seed) for r in got] == [("clean", 43), ("loss=0.5", 43)]
