@@ -42,7 +42,7 @@ Concurrency = Annotated[int, typer.Option(
 Clock = Annotated[str, typer.Option(
     "--clock", help="lockstep (results equal bench) | realtime (steps of --step-ms)",
     rich_help_panel=opt.RUN_PANEL)]
-#: 16 episodes in flight: the README's first command (180 episodes) in ~15 s on 2 cores.
+#: 16 episodes in flight (measured faster than 32 on 2 cores for the README's first command).
 CONCURRENCY = 16
 ZenohConfig = Annotated[str | None, typer.Option(
     "--zenoh-config", envvar="AGENTCOMM_ZENOH_CONFIG",
