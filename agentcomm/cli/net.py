@@ -41,7 +41,7 @@ Concurrency = Annotated[int, typer.Option(
 Clock = Annotated[str, typer.Option(
     "--clock", help="lockstep (results equal bench) | realtime (steps of --step-ms)",
     rich_help_panel=opt.RUN_PANEL)]
-#: 16 episodes in flight: the README's first command (180 episodes) in ~15 s on 2 cores.
+#: 16 episodes in flight (measured faster than 32 on 2 cores for the README's first command).
 CONCURRENCY = 16
 ZenohConfig = Annotated[str | None, typer.Option(
     "--zenoh-config", envvar="AGENTCOMM_ZENOH_CONFIG",
@@ -236,7 +236,11 @@ def up(
     else:
         nxt = "agentcomm up ... without --no-record, then agentcomm analyze runs/RUN.mcap"
     explain(results, next_step=nxt, recording=record)
-    err.print(f"{len(results.episodes)} episodes through {len(outcome.processes)} processes "
+    ran = len(plan_episodes(results.settings))
+    rows = "" if ran == len(results.episodes) else (
+        f" for {len(results.episodes)} result rows (a method that sends nothing runs once for "
+        "every condition)")
+    err.print(f"{ran} episodes through {len(outcome.processes)} processes{rows} "
               f"in {results.seconds:.2f} s (run {opts.run}); {timing_line(fidelity, clock)}")
     if record is not None and "proxy" in wanted:
         err.print(f"recorded {rec.recording_doc(record)['files_text']}")
