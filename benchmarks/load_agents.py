@@ -108,23 +108,6 @@ class MemorySampler(threading.Thread):
             self.samples.append((time.monotonic() - self.t0, total))
 
 
-def env_seconds(run: str) -> float | None:
-    """The environment's own time for the episodes ("N episodes in X s" in its log, which
-    ``up`` keeps in /tmp/agentcomm-<run>-*/); the log directory is removed afterwards."""
-    import re
-    import shutil
-    import tempfile
-    found = None
-    for d in Path(tempfile.gettempdir()).glob(f"agentcomm-{run}-*"):
-        log = d / "env-env.log"
-        if log.exists():
-            m = re.search(r"(\d+) episodes in ([0-9.]+) s", log.read_text(errors="replace"))
-            if m:
-                found = float(m.group(2))
-        shutil.rmtree(d, ignore_errors=True)
-    return found
-
-
 def run_up(args: list[str], timeout: float) -> tuple[dict | None, str, float, MemorySampler]:
     import secrets
     run = "load" + secrets.token_hex(3)
@@ -144,9 +127,8 @@ def run_up(args: list[str], timeout: float) -> tuple[dict | None, str, float, Me
     wall = time.monotonic() - t0
     mem.stop.set()
     mem.join()
+    # The document's "seconds" is the environment's own time for the episodes (start-up out).
     doc = json.loads(out) if proc.returncode == 0 and out.strip() else None
-    if doc is not None:
-        doc["seconds"] = env_seconds(run)
     return doc, err, wall, mem
 
 

@@ -226,7 +226,7 @@ def up(
     if as_json:
         from agentcomm.bench.results import json_document
         doc = json_document(results, processes=outcome.processes, fidelity=fidelity,
-                            fidelity_ok=ok)
+                            fidelity_ok=ok, seconds=results.seconds)
         doc["recording"] = rec.recording_doc(record if "proxy" in wanted else None)
         sys.stdout.write(json.dumps(doc) + "\n")
         _exit(code)

@@ -54,6 +54,7 @@ def test_every_task_and_method_equals_bench(dim: str, no_orphans) -> None:
     roles = sorted(p["role"] for p in doc["processes"])
     assert roles == ["agent"] * 4 + ["coordinator", "env", "proxy"]
     assert all(isinstance(p["pid"], int) for p in doc["processes"])
+    assert doc["seconds"] > 0  # the environment's own time for the episodes
 
 
 @pytest.mark.parametrize("flags,channel", [
