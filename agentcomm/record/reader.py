@@ -18,7 +18,7 @@ from mcap.records import Channel, Message, Metadata, Schema
 
 from agentcomm.record import schemas as S
 from agentcomm.record.options import parts_of
-from agentcomm.record.twin import legacy_truth, raw_bytes
+from agentcomm.record.twin import frame_twins, legacy_truth, raw_bytes
 from agentcomm.record.walk import Integrity, Lost, walk
 
 _MAGIC = b"\x89MCAP0\r\n"
@@ -177,11 +177,19 @@ def _messages(path: Path, topics: set[str] | None, status: ScanStatus | None,
     for rec in scan(path, status):
         if isinstance(rec, Message):
             ch = channels.get(rec.channel_id)
-            if ch is None or (topics is not None and ch.topic not in topics
-                              and not any(ch.topic.startswith(t) for t in topics
-                                          if t.endswith("/"))):
+            if ch is None:
                 continue
-            yield Msg(ch.topic, rec.log_time, rec.data, ch.message_encoding, ch.metadata)
+            frames = ch.metadata.get("frames") == "1" and ch.topic.endswith(S.FRAME_SUFFIX)
+            topic = ch.topic[:-len(S.FRAME_SUFFIX)] if frames else ch.topic
+            if topics is not None and topic not in topics and not any(
+                    topic.startswith(t) for t in topics if t.endswith("/")):
+                continue
+            if frames:  # format 3: one record holds several wire messages (twin.frame_json)
+                meta = {"key": ch.metadata.get("key", "")}
+                for twin in frame_twins(meta["key"], rec.data):
+                    yield Msg(topic, rec.log_time, twin, "json", meta)
+                continue
+            yield Msg(topic, rec.log_time, rec.data, ch.message_encoding, ch.metadata)
         elif isinstance(rec, Channel):
             channels[rec.id] = rec
         elif isinstance(rec, Metadata) and metadata is not None:

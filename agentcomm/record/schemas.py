@@ -21,7 +21,8 @@ from agentcomm.wire import BROADCAST, COORDINATOR, ENVIRONMENT
 PROFILE = "agentcomm"
 #: 2: wire messages as JSON twins with their bytes in ``raw``, truth as objects (format 1 kept
 #: raw bytes on ``agentcomm-wire`` channels and truth as arrays of arrays; both still read).
-FORMAT_VERSION = 2
+#: 3: the lockstep proxy's tx/rx wire messages kept as frames (WIRE_FRAME_SCHEMA), read as 2.
+FORMAT_VERSION = 3
 #: Name of the MCAP Metadata record with the run's metadata (seed, settings, versions).
 RUN_METADATA = "agentcomm.run"
 
@@ -334,6 +335,23 @@ WIRE_SCHEMA = ("agentcomm.WireMessage", _schema(
      "raw": {"type": "string", "contentEncoding": "base64",
              "description": "the exact wire bytes (replay --play publishes these)"}},
     ["key", "raw"]))
+
+#: Several wire messages of one Zenoh key at once (issue 11): what the lockstep proxy took in
+#: one sample on ``tx/<sender>`` or put on ``rx/<receiver>`` in one step, as one record on
+#: ``<wire topic>/frames``.  Readers (``agentcomm.record.reader.messages``) hand each message
+#: inside on as the WireMessage twin it would have had, on the wire topic itself.
+WIRE_FRAME_SCHEMA = ("agentcomm.WireFrame", _schema(
+    "agentcomm.WireFrame",
+    "Several wire messages of one Zenoh key, in order, as one frame (protocol/framing.py)",
+    {"key": _d(_STR, "Zenoh key"),
+     "count": _d(_INT, "wire messages in the frame"),
+     "size": _d(_INT, "bytes of the frame"),
+     "raw": {"type": "string", "contentEncoding": "base64",
+             "description": "the frame: b'AF', version, count, then per message its u32 "
+                            "length and its exact wire bytes"}},
+    ["key", "count", "raw"]))
+#: Suffix of a frame channel's topic (``/agentcomm/wire/rx/2/frames``).
+FRAME_SUFFIX = "/frames"
 
 _TIME = obj({"sec": _INT, "nsec": _INT}, title="time")
 _DURATION = obj({"sec": _INT, "nsec": _INT}, title="duration")

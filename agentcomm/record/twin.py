@@ -5,7 +5,10 @@ fields, a summary of its payload (element count, non-zeros, peak and its index: 
 directive), a one-line ``summary``, and the exact bytes in ``raw`` (base64, which Foxglove
 decodes to a byte array), so Foxglove shows every channel and ``replay --play`` still
 publishes the bytes the proxy put.  Recordings of format 1 kept the bytes on channels of
-encoding ``agentcomm-wire``; :func:`raw_bytes` reads both.
+encoding ``agentcomm-wire``; :func:`raw_bytes` reads both.  Format 3 (issue 11): the lockstep
+proxy keeps the messages of one sample on ``tx/*`` and of one step on ``rx/*`` as one frame
+record (:func:`frame_json`, on ``<wire topic>/frames``); :func:`frame_twins` turns it back
+into the twins above, which is what every reader sees.
 
 Ground truth is recorded as objects (``agents[k].row``, ``.progress``, ...), not as arrays of
 arrays, which Foxglove's schema reader refuses; :func:`legacy_truth` turns a record back into
@@ -21,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from agentcomm.protocol.framing import pack_frame, unpack_frame
 from agentcomm.record import schemas as S
 from agentcomm.wire import (
     AUTH_VERSION,
@@ -196,6 +200,30 @@ def wire_json(key: str, payload: bytes) -> bytes:
     return (_CONTROL % (
         k, len(payload), _KIND_NAMES[kind], episode, sender, receiver, link, stamp, seq, copy,
         enc_name, body_len, part, raw)).encode()
+
+
+def frame_json(key: str, payloads: list[bytes]) -> bytes:
+    """One WireFrame record (schemas.WIRE_FRAME_SCHEMA) for ``payloads`` of ``key``: no
+    per-message work but one length prefix, so the proxy's hot path stays per step."""
+    frame = pack_frame(payloads)
+    k = _keys.get(key)
+    if k is None:
+        if len(_keys) >= _BODY_CACHE:
+            _keys.clear()
+        k = _keys[key] = _dumps(key)
+    return b'{"key":%s,"count":%d,"size":%d,"raw":"%s"}' % (
+        k.encode(), len(payloads), len(frame), base64.b64encode(frame))
+
+
+def frame_twins(key: str, data: bytes) -> list[bytes]:
+    """The WireMessage twins (:func:`wire_json`) of the messages in a WireFrame record; a
+    frame that does not unpack is one twin of its bytes (whose ``error`` says why)."""
+    raw = base64.b64decode(json.loads(data)["raw"])
+    try:
+        payloads = unpack_frame(raw)
+    except WireError:
+        payloads = [raw]
+    return [wire_json(key, p) for p in payloads]
 
 
 def raw_bytes(encoding: str, data: bytes) -> bytes:

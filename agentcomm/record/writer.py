@@ -38,7 +38,7 @@ from agentcomm.record import schemas as S
 from agentcomm.record.foxglove import SCENE_UPDATE
 from agentcomm.record.options import RecordOptions, existing, part_path
 from agentcomm.record.scene import Scene, link_outcome, scene_json
-from agentcomm.record.twin import legacy_truth, truth_record, wire_json
+from agentcomm.record.twin import frame_json, legacy_truth, truth_record, wire_json
 from agentcomm.settings import ChannelSettings
 
 log = logging.getLogger(__name__)
@@ -337,6 +337,8 @@ class Recorder:
         self._wire_channels: dict[str, int] = {}
         self._wire_keys: dict[str, int] = {}
         self._wire_schema: int | None = None
+        self._frame_keys: dict[str, int | str] = {}
+        self._frame_schema: int | None = None
         self._seq: dict[int, int] = {}
         self._topic_of = {}
         self._part_start: int | None = None
@@ -711,17 +713,56 @@ class Recorder:
             return
         self._put(cid, self._now(episode, step), wire_json(key, bytes(payload)))
 
+    def on_raw_frame(self, key: str, payloads: list[bytes]) -> None:
+        """Several wire messages of ``key`` at once (what the lockstep proxy took in one
+        sample, or put for one receiver in one step): one WireFrame record on the wire topic's
+        ``/frames`` channel, so the per-message work is left to whoever reads the file
+        (``reader.messages`` hands on each message's twin).  Issue 11: per-message twins
+        were most of the proxy's time per copy."""
+        if not self._raw or not payloads:
+            return
+        cid = self._frame_keys.get(key)
+        if cid is None:
+            if not self._wants(S.wire_topic(key)):  # filters name the wire topic
+                cid = -1
+            else:
+                topic = S.wire_topic(key) + S.FRAME_SUFFIX
+                if self.options.split:
+                    cid = topic
+                    self._wire_key_of[topic] = key
+                else:
+                    with self._lock:
+                        if self._closed:
+                            return
+                        cid = self._wire_channels.get(topic)
+                        if cid is None:
+                            self._wire_key_of[topic] = key
+                            cid = self._register_wire(topic)
+            self._frame_keys[key] = cid
+        if cid == -1:
+            return
+        self._put(cid, self._now(0, 0), frame_json(key, payloads))
+
     def _register_wire(self, topic: str) -> int:
-        """A wire channel in the current file (lock held)."""
-        if self._wire_schema is None:
-            name, schema = S.WIRE_SCHEMA
-            self._wire_schema = self._writer.register_schema(
-                name=name, encoding="jsonschema", data=S.schema_bytes(schema))
+        """A wire channel (or a frame channel: topic ending in FRAME_SUFFIX) in the current
+        file (lock held)."""
+        frames = topic.endswith(S.FRAME_SUFFIX)
+        name, schema = S.WIRE_FRAME_SCHEMA if frames else S.WIRE_SCHEMA
+        sid = self._frame_schema if frames else self._wire_schema
+        if sid is None:
+            sid = self._writer.register_schema(name=name, encoding="jsonschema",
+                                               data=S.schema_bytes(schema))
+            if frames:
+                self._frame_schema = sid
+            else:
+                self._wire_schema = sid
+        meta = {"key": self._wire_key_of.get(topic, "")}
+        if frames:
+            meta["frames"] = "1"
         cid = self._wire_channels[topic] = self._writer.register_channel(
-            topic=topic, message_encoding="json", schema_id=self._wire_schema,
-            metadata={"key": self._wire_key_of.get(topic, "")})
+            topic=topic, message_encoding="json", schema_id=sid, metadata=meta)
         self._topic_of[cid] = topic
-        self._schema_of[topic] = (S.WIRE_SCHEMA[0], S.schema_bytes(S.WIRE_SCHEMA[1]))
+        self._schema_of[topic] = (name, S.schema_bytes(schema))
         return cid
 
     def _run_summary(self, start: dict[str, Any]) -> None:

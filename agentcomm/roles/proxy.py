@@ -82,6 +82,15 @@ class Proxy:
         self.early_reports: dict[int, list[tuple[str, bytes]]] = {}
         self.n_early_reports = 0
         self.reports_in = asyncio.Event()
+        self.rx_keys: dict[int, str] = {}
+        # Issue 11: an observer that takes several wire messages of a key at once records a
+        # sample in, or a receiver's step out, as one record; others get them one by one.
+        self.record_frame = getattr(observer, "on_raw_frame", None) or (
+            _ignore_frame if type(observer).on_raw is NullObserver.on_raw else self._raw_each)
+
+    def _raw_each(self, key: str, payloads: list[bytes]) -> None:
+        for p in payloads:
+            self.observer.on_raw(key, p)
 
     def on_plan(self, key: str, payload: bytes) -> None:
         try:
@@ -186,9 +195,12 @@ class Proxy:
             self.n_early -= 1
             self.handle_tx(k, p)
 
-    def on_tx(self, key: str, payload: bytes) -> None:
-        self.observer.on_raw(key, payload)
-        self.handle_tx(key, payload)
+    def on_tx_frame(self, key: str, payloads: list[bytes]) -> None:
+        """The checked messages of one sample on ``tx/*``: recorded as one frame (an
+        observer with ``on_raw_frame``; else message by message), then handled in order."""
+        self.record_frame(key, payloads)
+        for p in payloads:
+            self.handle_tx(key, p)
 
     def handle_tx(self, key: str, payload: bytes) -> None:
         """A message on ``tx/*`` (recorded already: one kept early is not recorded twice)."""
@@ -252,17 +264,28 @@ class Proxy:
             return
         if isinstance(res, StepResult):
             res = [(ep, res)]
+        out: dict[str, list[bytes]] = {}
         for member, r in res:
-            self.publish_step(member.spec.episode, member, r)
+            self.publish_step(member.spec.episode, member, r, out)
+        for key, msgs in out.items():  # what each receiver got this step, as one record
+            self.record_frame(key, msgs)
 
-    def publish_step(self, episode: int, ep: Any, res: Any) -> None:
+    def publish_step(self, episode: int, ep: Any, res: Any,
+                     out: dict[str, list[bytes]]) -> None:
         topo = ep.topo
         self.observer.on_transmit(episode, res.t, res.tx, topo)
         self.observer.on_deliver(episode, res.t, res.delivery, topo)
+        keys, put = self.rx_keys, self.rt.put
         for r, msg in res.messages:
-            key = self.keys.rx(r)
-            self.rt.put(key, msg)
-            self.observer.on_raw(key, msg)
+            key = keys.get(r)
+            if key is None:
+                key = keys[r] = self.keys.rx(r)
+            put(key, msg)
+            box = out.get(key)
+            if box is None:
+                out[key] = [msg]
+            else:
+                box.append(msg)
         self.copies_out += len(res.messages) - len(ep.receivers)
         if ep.done:
             self.finish(episode, ep)
@@ -462,6 +485,10 @@ class Proxy:
             self.finished.add(episode)
 
 
+def _ignore_frame(key: str, payloads: list[bytes]) -> None:
+    """An observer that keeps no raw messages."""
+
+
 def wants_decisions(observer: Any) -> bool:
     """Whether the observer takes the nodes' decisions (optional hooks: ``wants_decisions``
     and ``on_decisions(episode, step, rows)``)."""
@@ -522,7 +549,7 @@ async def run(config: RoleConfig, observer: ProxyObserver | None = None) -> int:
             rt.subscribe(rt.keys.ctl("plan"), p.on_plan)
             rt.subscribe(rt.keys.ctl("start"), p.on_start)
             rt.subscribe(rt.keys.ctl("end"), p.on_end)
-            rt.subscribe(rt.keys.tx_all, p.on_tx)
+            rt.subscribe_frames(rt.keys.tx_all, p.on_tx_frame)
             rt.subscribe(rt.keys.ctl("rejected/**"), p.on_rejected)
             if observer.wants_truth:
                 rt.subscribe(rt.keys.ctl("truth"), p.on_truth)

@@ -224,6 +224,30 @@ class Runtime:
                 handler(k, m)
         return checked
 
+    def _checked_frames(self, handler: Callable[[str, list[bytes]], None]
+                        ) -> Callable[[str, bytes], None]:
+        """As :meth:`_checked`, but the messages of one sample that check out go to
+        ``handler(key, messages)`` together (none: no call)."""
+        def checked(k: str, payload: bytes) -> None:
+            if is_frame(payload):
+                try:
+                    messages = unpack_frame(payload)
+                except WireError as exc:
+                    self.reject_error(k, exc)
+                    return
+            else:
+                messages = [payload]
+            taken = []
+            for m in messages:
+                refused = self.check_error(k, m)
+                if refused is not None:
+                    self.reject_error(k, refused)
+                    continue
+                taken.append(m)
+            if taken:
+                handler(k, taken)
+        return checked
+
     async def __aexit__(self, *exc: Any) -> None:
         if self.session is not None:
             self.flush()  # what was put last (results, stop) must still go out
@@ -277,6 +301,13 @@ class Runtime:
         """Hand every message on ``key`` (frames unpacked) whose tags check out to
         ``handler(key, message)``; the others are rejected."""
         bridge = Bridge(self.inbox, self._checked(handler), on_error=self.fail)
+        self._declared.append(bridge.subscribe(self.session, key))
+        return bridge
+
+    def subscribe_frames(self, key: str, handler: Callable[[str, list[bytes]], None]) -> Bridge:
+        """As :meth:`subscribe`, with the checked messages of each sample handed on together
+        (the proxy records a sample's messages as one record)."""
+        bridge = Bridge(self.inbox, self._checked_frames(handler), on_error=self.fail)
         self._declared.append(bridge.subscribe(self.session, key))
         return bridge
 

@@ -29,7 +29,7 @@ def test_the_checker_refuses_what_foxglove_refuses(schema):
 
 def test_every_schema_we_write_is_readable():
     from agentcomm.record import bridge
-    for name, schema in [*S.SCHEMAS.values(), S.WIRE_SCHEMA, S.FOXGLOVE_EVENT,
+    for name, schema in [*S.SCHEMAS.values(), S.WIRE_SCHEMA, S.WIRE_FRAME_SCHEMA, S.FOXGLOVE_EVENT,
                          ("agentcomm.BridgeSample", bridge._SAMPLE_SCHEMA),
                          ("agentcomm.BridgePayload", bridge._PAYLOAD_SCHEMA)]:
         parse_schema(schema, name)

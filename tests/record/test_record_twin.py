@@ -86,3 +86,54 @@ def test_cached_bodies_keep_each_messages_header():
     assert (ja["receiver"], ja["stamp"], ja["copy"]) == (1, 3, 0)
     assert (jb["receiver"], jb["stamp"], jb["copy"], jb["episode"]) == (3, 70000 % 65536, 1, 11)
     assert jb["summary"].startswith("copy 1 of step 4464:")
+
+
+def test_a_frame_record_reads_back_as_the_twins_of_its_messages():
+    """Issue 11: the lockstep proxy records a sample's messages as one WireFrame record; the
+    reader hands on exactly the twins a per-message recording holds."""
+    from agentcomm.record.twin import frame_json, frame_twins
+
+    payloads = [CASES[n] for n in ("directive", "end of step, sealed", "q4", "bad magic")]
+    rec = frame_json(KEY, payloads)
+    obj = json.loads(rec)
+    assert obj["key"] == KEY and obj["count"] == 4
+    assert frame_twins(KEY, rec) == [wire_json(KEY, p) for p in payloads]
+    # a frame whose bytes do not unpack is one twin saying why, not a crash
+    broken = json.dumps({"key": KEY, "count": 1, "raw": "QUYBAAAAAAI="}).encode()
+    (twin,) = frame_twins(KEY, broken)
+    assert "error" in json.loads(twin)
+
+
+def test_the_recorder_keeps_frames_and_every_reader_sees_the_twins(tmp_path):
+    from agentcomm.record import schemas as S
+    from agentcomm.record.options import RecordOptions
+    from agentcomm.record.reader import Recording, messages
+    from agentcomm.record.writer import Recorder
+
+    tx, rx = "agentcomm/r1/tx/coordinator", "agentcomm/r1/rx/2"
+    first = [CASES["directive"], CASES["end of step"]]
+    second = [CASES["directive, another header"]]
+    for split in (False, True):
+        path = tmp_path / f"f{split}.mcap"
+        opts = RecordOptions(force=True, split_size=1 << 30 if split else None)
+        rec = Recorder(path, options=opts)
+        rec.on_raw_frame(tx, first)
+        rec.on_raw_frame(rx, second)
+        rec.on_raw("agentcomm/r1/ctl/rejected/proxy/proxy", CASES["control"])
+        rec.close()
+        got = [(m.topic, m.channel_metadata.get("key"), m.data)
+               for m in messages(path) if m.is_wire]
+        assert got == [(S.wire_topic(tx), tx, wire_json(tx, p)) for p in first] + [
+            (S.wire_topic(rx), rx, wire_json(rx, p)) for p in second] + [
+            ("/agentcomm/wire/ctl/rejected/proxy/proxy", "agentcomm/r1/ctl/rejected/proxy/proxy",
+             wire_json("agentcomm/r1/ctl/rejected/proxy/proxy", CASES["control"]))]
+        # a topic filter names the wire topic, as for per-message twins
+        only = [m.topic for m in messages(path, {S.wire_topic(rx)})]
+        assert only == [S.wire_topic(rx)]
+        assert Recording.load(path).topic_counts[S.wire_topic(tx)] == 2
+    # excluding the wire twins excludes their frames too
+    path = tmp_path / "x.mcap"
+    rec = Recorder(path, options=RecordOptions(force=True, exclude=("/agentcomm/wire",)))
+    rec.on_raw_frame(tx, first)
+    rec.close()
+    assert not [m for m in messages(path) if m.is_wire]
