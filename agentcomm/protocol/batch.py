@@ -114,13 +114,34 @@ class ProxyBatch:
             m.sent_slots += int(slots[i])
             messages = step_messages(self.topo, m.spec.episode, t, dl, i, m.bits, m.rx_seq,
                                      self.receivers)
-            out.append((m, StepResult(t, _row(tx, i), _row(dl, i), messages)))
+            out.append((m, RowResult(t, tx, dl, i, messages)))
             m.pending = {s: [] for s in self.senders}
             m.ended = set()
             m.t += 1
         self.t += 1
         self.waiting = len(self.live())
         return out
+
+
+class RowResult:
+    """A member's StepResult as a row of the batch's step: ``tx`` and ``delivery`` (arrays
+    (1, ...)) are sliced only when asked for; ``batch_tx``/``batch_dl`` are the whole batch's,
+    for observers that take every row at once (issue 11)."""
+
+    __slots__ = ("t", "batch_tx", "batch_dl", "row", "messages")
+
+    def __init__(self, t: int, batch_tx: Any, batch_dl: Any, row: int,
+                 messages: list[tuple[int, bytes]]) -> None:
+        self.t, self.batch_tx, self.batch_dl, self.row = t, batch_tx, batch_dl, row
+        self.messages = messages
+
+    @property
+    def tx(self) -> Any:
+        return _row(self.batch_tx, self.row)
+
+    @property
+    def delivery(self) -> Any:
+        return _row(self.batch_dl, self.row)
 
 
 class BatchMember:
@@ -189,4 +210,4 @@ class BatchMember:
                 "n_steps": self.n_steps, "n_messages": self.topo.n_messages}
 
 
-__all__ = ["BatchMember", "ProxyBatch", "batch_key"]
+__all__ = ["BatchMember", "ProxyBatch", "RowResult", "batch_key"]

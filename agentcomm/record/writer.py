@@ -559,6 +559,128 @@ class Recorder:
                 a - step if a >= 0 else -1, flags)).encode())
         self._put_many(cid, self._now(episode, step), out)
 
+    def on_transmit_batch(self, episodes: list[int | None], step: int, tx, topology) -> None:
+        """:meth:`on_transmit` for every row ``i`` of a proxy batch's (E, L, C) Transmission
+        (of episode ``episodes[i]``; None: a row not to record), in one pass: the same
+        records, in the same order, as one call per row (issue 11: the per-call work was a
+        large part of the recorder's time per copy at 4 links an episode)."""
+        reason = np.asarray(tx.reason)
+        kept, n, arrival = np.asarray(tx.kept), np.asarray(tx.n), np.asarray(tx.arrival)
+        sent = reason != rules.NOT_SENT
+        live = np.array([e is not None for e in episodes], dtype=bool)
+        sent &= live[:, None, None]
+        any_sent = sent.any(axis=(1, 2)).tolist()
+        step = int(step)
+        for i, e in enumerate(episodes):
+            ep = self._episodes.get(int(e)) if e is not None and any_sent[i] else None
+            if ep is not None and ep.scene is not None:
+                r_ = reason[i]
+                fly = r_ == rules.IN_FLIGHT
+                ep.tx_step = step
+                ep.tx_flags = (((r_ != rules.NOT_SENT) & ~fly).any(axis=1).tolist(),
+                               (fly & (kept[i] < n[i])).any(axis=1).tolist(),
+                               (fly & (arrival[i] > step)).any(axis=1).tolist())
+        cid = self._cid(S.TOPIC_TX)
+        if cid is None or not any(any_sent):
+            return
+        e_, li_, c_ = np.nonzero(sent)
+        idx = (e_, li_, c_)
+        rs, ks = reason[idx].tolist(), kept[idx].tolist()
+        ns, bs = n[idx].tolist(), np.asarray(tx.bits)[idx].tolist()
+        arr = arrival[idx].tolist()
+        names = self._names(topology)
+        links = topology.links
+        eps = [int(e) if e is not None else -1 for e in episodes]
+        out = []
+        fmt, in_flight, reasons = self._TX, rules.IN_FLIGHT, rules.REASONS
+        for e, li, c, r, k, nn, b, a in zip(e_.tolist(), li_.tolist(), c_.tolist(), rs, ks,
+                                            ns, bs, arr, strict=True):
+            flags = ""
+            if r == in_flight:
+                if k < nn and a > step:
+                    flags = '"truncated","delayed"'
+                elif k < nn:
+                    flags = '"truncated"'
+                elif a > step:
+                    flags = '"delayed"'
+            s, rcv, _ = links[li]
+            out.append((fmt % (
+                eps[e], step, names[li], s, rcv, c, "sent" if r == in_flight else "dropped",
+                reasons[r], nn, k, b, a, a - step if a >= 0 else -1, flags)).encode())
+        self._put_many(cid, self._now(eps[int(e_[0])], step), out)
+
+    def on_deliver_batch(self, episodes: list[int | None], step: int, delivery,
+                         topology) -> None:
+        """:meth:`on_deliver` for every row of a proxy batch's Delivery (as
+        :meth:`on_transmit_batch`): the same records, in the same order."""
+        present = np.asarray(delivery.present)
+        arrived = np.asarray(delivery.arrived)
+        live = np.array([e is not None for e in episodes], dtype=bool)
+        mask = (present | (arrived > 0)) & live[:, None]
+        any_row = mask.any(axis=1).tolist()
+        names = self._names(topology)
+        links = topology.links
+        dim = int(np.asarray(delivery.content).shape[-1])
+        step = int(step)
+        cid = self._cid(S.TOPIC_RX)
+        e_, li_ = np.nonzero(mask)
+        idx = (e_, li_)
+        ps, ar = present[idx].tolist(), arrived[idx].tolist()
+        stale_all = np.asarray(delivery.stale)
+        st = stale_all[idx].tolist()
+        ss_, cp_ = np.asarray(delivery.send_step)[idx].tolist(), np.asarray(
+            delivery.copy)[idx].tolist()
+        ks, ds = np.asarray(delivery.kept)[idx].tolist(), np.asarray(
+            delivery.discarded)[idx].tolist()
+        out = []
+        fmt = self._RX
+        n_links = len(links)
+        j = 0
+        total = len(ps)
+        for i, e in enumerate(episodes):
+            if e is None or not any_row[i]:
+                continue
+            episode = int(e)
+            ep = self._episodes.get(episode)
+            conflict = ep is not None and ep.conflict_thr
+            scene = ep is not None and ep.scene is not None
+            if cid is None and not scene:
+                while j < total and e_[j] == i:
+                    j += 1
+                continue
+            corrupt_of = [False] * n_links
+            while j < total and e_[j] == i:
+                li, p, a, stale, ss, c, k, d = (int(li_[j]), ps[j], ar[j], st[j], ss_[j],
+                                                cp_[j], ks[j], ds[j])
+                j += 1
+                flags = []
+                corrupted = 0
+                if p:
+                    event = "stale" if stale else "delivered"
+                    if step > ss and not stale:
+                        flags.append('"delayed"')
+                    if conflict:
+                        corrupted = self._corrupted(ep, topology, li, ss, c, k, dim)
+                        if corrupted:
+                            flags.append('"corrupted"')
+                            corrupt_of[li] = True
+                    if d > 0:
+                        flags.append('"superseded"')
+                else:
+                    event, ss, c = "discarded", -1, -1
+                s, rcv, _ = links[li]
+                out.append((fmt % (
+                    episode, step, names[li], s, rcv, c, event, ss, step - ss if p else -1, k,
+                    a, d, corrupted, ",".join(flags))).encode())
+            if scene:
+                pr = present[i]
+                ep.rx_step = step
+                ep.rx_flags = (pr.tolist(), stale_all[i].tolist(), corrupt_of,
+                               _directive_cells(delivery.content[i:i + 1], pr),
+                               (~pr & (arrived[i] > 0)).tolist())
+        if cid is not None and out:
+            self._put_many(cid, self._now(int(episodes[int(e_[0])]), step), out)
+
     def on_deliver(self, episode: int, step: int, delivery, topology) -> None:
         present = _row(delivery.present, 1)
         arrived = _row(delivery.arrived, 1)

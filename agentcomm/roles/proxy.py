@@ -23,7 +23,7 @@ from typing import Any
 
 from agentcomm.channel.schedule import live_settings, rescheduled, with_live_changes
 from agentcomm.protocol.admission import PlanGate
-from agentcomm.protocol.batch import BatchMember, ProxyBatch, batch_key
+from agentcomm.protocol.batch import BatchMember, ProxyBatch, RowResult, batch_key
 from agentcomm.protocol.decisions import report_fields, report_rows, unpack_report
 from agentcomm.protocol.hooks import NullObserver, ProxyObserver
 from agentcomm.protocol.hostile import SequenceGuard, reject_unstarted, rejection_report
@@ -83,6 +83,10 @@ class Proxy:
         self.n_early_reports = 0
         self.reports_in = asyncio.Event()
         self.rx_keys: dict[int, str] = {}
+        # Optional batch hooks: a batch's step recorded in one call per topic, not per episode.
+        tx_batch = getattr(observer, "on_transmit_batch", None)
+        dl_batch = getattr(observer, "on_deliver_batch", None)
+        self.batch_hooks = (tx_batch, dl_batch) if tx_batch and dl_batch else None
         # Issue 11: an observer that takes several wire messages of a key at once records a
         # sample in, or a receiver's step out, as one record; others get them one by one.
         self.record_frame = getattr(observer, "on_raw_frame", None) or (
@@ -265,16 +269,27 @@ class Proxy:
         if isinstance(res, StepResult):
             res = [(ep, res)]
         out: dict[str, list[bytes]] = {}
+        batched = self.batch_hooks is not None and len(res) > 1 and all(
+            isinstance(r, RowResult) and r.batch_tx is res[0][1].batch_tx for _, r in res)
+        if batched:  # a batch's step: its rows' records in one call per topic
+            first, r0 = res[0]
+            rows: list[int | None] = [None] * len(first.batch.members)
+            for member, r in res:
+                rows[r.row] = member.spec.episode
+            on_tx, on_dl = self.batch_hooks
+            on_tx(rows, r0.t, r0.batch_tx, first.topo)
+            on_dl(rows, r0.t, r0.batch_dl, first.topo)
         for member, r in res:
-            self.publish_step(member.spec.episode, member, r, out)
+            self.publish_step(member.spec.episode, member, r, out, record=not batched)
         for key, msgs in out.items():  # what each receiver got this step, as one record
             self.record_frame(key, msgs)
 
-    def publish_step(self, episode: int, ep: Any, res: Any,
-                     out: dict[str, list[bytes]]) -> None:
+    def publish_step(self, episode: int, ep: Any, res: Any, out: dict[str, list[bytes]],
+                     record: bool = True) -> None:
         topo = ep.topo
-        self.observer.on_transmit(episode, res.t, res.tx, topo)
-        self.observer.on_deliver(episode, res.t, res.delivery, topo)
+        if record:
+            self.observer.on_transmit(episode, res.t, res.tx, topo)
+            self.observer.on_deliver(episode, res.t, res.delivery, topo)
         keys, put = self.rx_keys, self.rt.put
         for r, msg in res.messages:
             key = keys.get(r)
