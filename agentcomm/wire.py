@@ -55,6 +55,7 @@ __all__ = [
     "decode_control",
     "decode_data",
     "decode_payload",
+    "data_f32",
     "data_with_body",
     "encode_control",
     "encode_data",
@@ -533,6 +534,16 @@ def data_with_body(*, sender: int, receiver: int, stamp: int, seq: int, copy: in
     return header.pack() + body
 
 
+def data_f32(sender: int, receiver: int, stamp: int, seq: int, copy: int, episode: int,
+             values: np.ndarray) -> bytes:
+    """``encode_data(..., encoding=F32)`` byte for byte, for a 1-D float32 vector and ints
+    in range that the caller made itself (the proxy's deliveries: one per handed copy, issue
+    11); what is not in range raises struct.error rather than WireError."""
+    body = _data_body(int(values.size), values.astype("<f4", copy=False).tobytes())
+    return _HEADER.pack(MAGIC, PLAIN_VERSION, Kind.DATA, sender, receiver, stamp % _U16,
+                        seq % _U16, copy, Encoding.F32, episode, len(body)) + body
+
+
 def _data_body(n: int, payload: bytes) -> bytes:
     """``msgpack.packb({"n": n, "p": payload}, use_bin_type=True)``, byte for byte, without
     building the map (the proxy encodes every delivered copy; tests/test_wire.py checks it)."""
@@ -620,7 +631,10 @@ def decode_data(message: bytes, header: Header | None = None) -> DataMessage:
                         RejectKind.BAD_BODY)
     if not 0 <= n <= MAX_ELEMENTS:
         raise WireError(f"n {n} out of range (expected 0..{MAX_ELEMENTS})", RejectKind.OVERSIZED)
-    values = decode_payload(payload, n, header.encoding)
+    if header.encoding is Encoding.F32 and len(payload) == 4 * n:  # decode_payload's F32
+        values = np.frombuffer(payload, dtype="<f4").astype(np.float32)  # path, checks done
+    else:
+        values = decode_payload(payload, n, header.encoding)
     # Keys, types and lengths are right, so a size mismatch can only be a non-minimal msgpack
     # form (e.g. n as uint32).  Rejecting it keeps wire_size exact for every accepted message.
     canonical = _body_size(n, len(payload))

@@ -763,3 +763,17 @@ def test_data_body_fast_paths_equal_msgpack(monkeypatch) -> None:
             if got[0] == "ok":
                 assert got == general
     assert fast_read > 0
+
+
+def test_data_f32_equals_encode_data() -> None:
+    """The proxy's F32 deliveries (wire.data_f32) are encode_data's bytes, for every size
+    class of n, stamps and seqs past 2**16, and a row slice of a 2-D array (issue 11)."""
+    rng = np.random.default_rng(3)
+    content = rng.random((3, 70_000)).astype(np.float32)
+    for n in (0, 1, 127, 128, 255, 256, 4000, 65535):
+        for stamp, seq in ((0, 0), (70_000, 65_537)):
+            values = content[1, :n]
+            want = wire.encode_data(sender=0xFFFE, receiver=3, stamp=stamp % 65536,
+                                    seq=seq % 65536, copy=1, episode=2**31, values=values,
+                                    encoding=wire.Encoding.F32)
+            assert wire.data_f32(0xFFFE, 3, stamp, seq, 1, 2**31, values) == want

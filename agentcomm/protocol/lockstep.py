@@ -58,6 +58,7 @@ from agentcomm.wire import (
     Kind,
     RejectKind,
     WireError,
+    data_f32,
     data_with_body,
     decode_control,
     encode_data,
@@ -383,13 +384,18 @@ def step_messages(topo: Topology, episode: int, t: int, d: Delivery, row: int,
         seqs = rx_seq[present].tolist()
         content = d.content[row]
         links = topo.links
+        f32 = content.dtype == np.float32
         for k, li in enumerate(present.tolist()):
             s, r, _ = links[li]
             sc, kept = send_steps[k], kepts[k]
-            messages.append((r, encode_data(sender=s, receiver=r, stamp=sc % _U16,
-                                            seq=seqs[k] % _U16, copy=copies[k],
-                                            episode=episode, values=content[li, :kept],
-                                            encoding=encoding_of(bits_of[k]))))
+            if f32 and bits_of[k] == 32:  # the common case, without re-validating our own
+                messages.append((r, data_f32(s, r, sc, seqs[k], copies[k], episode,
+                                             content[li, :kept])))
+            else:
+                messages.append((r, encode_data(sender=s, receiver=r, stamp=sc % _U16,
+                                                seq=seqs[k] % _U16, copy=copies[k],
+                                                episode=episode, values=content[li, :kept],
+                                                encoding=encoding_of(bits_of[k]))))
             count[r] += 1
             if stales[k]:
                 stale[r].append(s)
