@@ -28,7 +28,11 @@ Every hook is required (:class:`NullObserver` is a base with no-ops to inherit f
 proxy calls them without probing.  One optional pair (issue 12): an observer with a true
 ``wants_decisions`` and ``on_decisions(episode, step, rows)`` gets what every agent and the
 coordinator decided per step (the rows of ``/agentcomm/decisions``); the nodes report it only
-when such an observer is there, so others cost nothing.
+when such an observer is there, so others cost nothing.  Optional for speed (issue 11):
+``on_raw_frame(key, payloads)`` takes the messages of one ``tx`` sample, or of one receiver's
+step, at once, and ``on_transmit_batch``/``on_deliver_batch(episodes, step, x, topology)``
+take every row of a lockstep batch's step (``episodes[i]`` the episode of row ``i``, None
+for a row to skip); without them the proxy makes the per-message and per-episode calls.
 
 An observer is loaded with ``agentcomm proxy --observer package.module:factory`` (the factory
 is called with ``run=<run id>`` and ``path=<--record value or None>``) or with ``--record
