@@ -563,12 +563,14 @@ def _data_body(n: int, payload: bytes) -> bytes:
     return head + b"\xa1p\xc6" + size.to_bytes(4, "big") + payload
 
 
-def _canonical_data_body(message: bytes) -> tuple[int, bytes] | None:
+def _canonical_data_body(message: bytes, end: int | None = None) -> tuple[int, bytes] | None:
     """(n, payload) when the body after the header is in the form :func:`_data_body` makes
     (the only form encode_data produces), read without msgpack; None for anything else, which
-    then takes the general path and its error messages."""
+    then takes the general path and its error messages.  ``end``: where the body ends (a
+    sealed message's tag trailer follows it; default: the message's end)."""
     b = message
-    if b[HEADER_SIZE:HEADER_SIZE + 3] != b"\x82\xa1n" or len(b) < HEADER_SIZE + 7:
+    size = len(b) if end is None else end
+    if b[HEADER_SIZE:HEADER_SIZE + 3] != b"\x82\xa1n" or size < HEADER_SIZE + 7:
         return None
     pos = HEADER_SIZE + 3
     c = b[pos]
@@ -585,18 +587,18 @@ def _canonical_data_body(message: bytes) -> tuple[int, bytes] | None:
     if b[pos:pos + 2] != b"\xa1p":
         return None
     pos += 2
-    c = b[pos] if pos < len(b) else -1
+    c = b[pos] if pos < size else -1
     if c == 0xC4:
-        size, pos = (b[pos + 1] if pos + 1 < len(b) else -1), pos + 2
+        length, pos = (b[pos + 1] if pos + 1 < size else -1), pos + 2
     elif c == 0xC5:
-        size, pos = int.from_bytes(b[pos + 1:pos + 3], "big"), pos + 3
+        length, pos = int.from_bytes(b[pos + 1:min(pos + 3, size)], "big"), pos + 3
     elif c == 0xC6:
-        size, pos = int.from_bytes(b[pos + 1:pos + 5], "big"), pos + 5
+        length, pos = int.from_bytes(b[pos + 1:min(pos + 5, size)], "big"), pos + 5
     else:
         return None
-    if size < 0 or pos + size != len(b):
+    if length < 0 or pos + length != size:
         return None
-    return n, bytes(b[pos:])
+    return n, bytes(b[pos:size])
 
 
 def decode_data(message: bytes, header: Header | None = None) -> DataMessage:
@@ -607,8 +609,8 @@ def decode_data(message: bytes, header: Header | None = None) -> DataMessage:
     fast = None
     if header is None:
         header = Header.unpack(message)
-    if header.kind is Kind.DATA:
-        fast = _canonical_data_body(message)
+    if header.kind is Kind.DATA:  # the body ends where body_len says (tags may follow)
+        fast = _canonical_data_body(message, HEADER_SIZE + header.body_len)
     if fast is not None:
         n, payload = fast
         body = {"n": n, "p": payload}

@@ -756,7 +756,7 @@ def test_data_body_fast_paths_equal_msgpack(monkeypatch) -> None:
             bad = msg[:i] + bytes((v,)) + msg[i + 1:]
             fast_read += w._canonical_data_body(bad) is not None
             got = outcome(bad)
-            monkeypatch.setattr(w, "_canonical_data_body", lambda _m: None)
+            monkeypatch.setattr(w, "_canonical_data_body", lambda *_a: None)
             general = outcome(bad)
             monkeypatch.undo()
             assert got[0] == general[0], (i, v, got, general)  # accepted by both or neither
@@ -777,3 +777,24 @@ def test_data_f32_equals_encode_data() -> None:
                                     seq=seq % 65536, copy=1, episode=2**31, values=values,
                                     encoding=wire.Encoding.F32)
             assert wire.data_f32(0xFFFE, 3, stamp, seq, 1, 2**31, values) == want
+
+
+def test_sealed_data_takes_the_fast_body_path_and_decodes_the_same(monkeypatch) -> None:
+    """A sealed DATA message (tag trailer after the body, issue 10) is read by the canonical
+    fast path up to body_len, with the result of the general msgpack path (issue 11)."""
+    from agentcomm import wire as w
+
+    rng = np.random.default_rng(2)
+    for n in (0, 5, 200, 4000):
+        msg = w.encode_data(sender=1, receiver=2, stamp=3, seq=4, copy=0, episode=5,
+                            values=rng.random(n).astype(np.float32), encoding=w.Encoding.F32)
+        sealed = msg[:2] + bytes((w.AUTH_VERSION,)) + msg[3:] + bytes((2,)) + bytes(
+            range(2 * w.TAG_ENTRY))
+        header = w.Header.unpack(sealed)
+        assert w._canonical_data_body(sealed, w.HEADER_SIZE + header.body_len) is not None
+        fast = w.decode_data(sealed, header)
+        monkeypatch.setattr(w, "_canonical_data_body", lambda *a: None)
+        slow = w.decode_data(sealed, header)
+        monkeypatch.undo()
+        assert fast.header == slow.header
+        np.testing.assert_array_equal(fast.values, slow.values)
