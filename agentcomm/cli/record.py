@@ -162,7 +162,10 @@ def info(path: File, as_json: Json = False) -> None:
                  + (" (emulated time)" if run.get("mode") == "in-process" else ""))
     head.add_row("Start", str(doc["start"]))
     head.add_row("End", str(doc["end"]))
-    head.add_row("Messages", f"{doc['messages']:,} in {doc['chunks']} chunks")
+    unpacked = sum(doc.get("channels", {}).values())
+    head.add_row("Messages", f"{doc['messages']:,} in {doc['chunks']} chunks" + (
+        f" ({unpacked:,} with the wire frames unpacked)"  # format 3 (issue 11)
+        if unpacked > doc["messages"] else ""))
     head.add_row("Episodes", f"{len(doc['episodes'])} in {len(doc['conditions'])} conditions")
     fid = doc["fidelity"]
     if fid["episodes"]:  # a realtime run: was the emulator on time? (issue 11)
