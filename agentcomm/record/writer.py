@@ -263,6 +263,20 @@ def _row(a: Any, ndim: int) -> np.ndarray:
     return a[0] if a.ndim == ndim + 1 else a
 
 
+class _BatchOfOne:
+    """One episode's Delivery seen as a batch of one: each array gets the leading E=1 axis
+    where it comes without it (content has two axes per episode, the rest one)."""
+
+    __slots__ = ("_delivery",)
+
+    def __init__(self, delivery: Any) -> None:
+        self._delivery = delivery
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        a = np.asarray(getattr(self._delivery, name))
+        return a if a.ndim == (3 if name == "content" else 2) else a[None]
+
+
 class Recorder:
     """Writes one run to ``path`` (MCAP, zstd chunks of ``chunk_size``, flushed every
     ``flush_interval`` seconds).  ``run`` is the run metadata (seed, settings, ...); package
@@ -682,58 +696,9 @@ class Recorder:
             self._put_many(cid, self._now(int(episodes[int(e_[0])]), step), out)
 
     def on_deliver(self, episode: int, step: int, delivery, topology) -> None:
-        present = _row(delivery.present, 1)
-        arrived = _row(delivery.arrived, 1)
-        rows = np.nonzero(present | (arrived > 0))[0]
-        if not rows.size:
-            return
-        ps, ar = present[rows].tolist(), arrived[rows].tolist()
-        st = _row(delivery.stale, 1)[rows].tolist()
-        ss_, cp_ = _row(delivery.send_step, 1)[rows].tolist(), _row(delivery.copy, 1)[rows].tolist()
-        ks, ds = _row(delivery.kept, 1)[rows].tolist(), _row(delivery.discarded, 1)[rows].tolist()
-        names = self._names(topology)
-        links = topology.links
-        ep = self._episodes.get(int(episode))
-        conflict = ep is not None and ep.conflict_thr
-        dim = int(np.asarray(delivery.content).shape[-1])
-        episode, step = int(episode), int(step)
-        scene = ep is not None and ep.scene is not None
-        cid = self._cid(S.TOPIC_RX)
-        if cid is None and not scene:  # not recorded (--record-exclude)
-            return
-        if scene:
-            n_links = len(links)
-            corrupt_of = [False] * n_links
-        out = []
-        for li, p, a, stale, ss, c, k, d in zip(rows.tolist(), ps, ar, st, ss_, cp_, ks, ds,
-                                                strict=True):
-            flags = []
-            corrupted = 0
-            if p:
-                event = "stale" if stale else "delivered"
-                if step > ss and not stale:
-                    flags.append('"delayed"')
-                if conflict:
-                    corrupted = self._corrupted(ep, topology, li, ss, c, k, dim)
-                    if corrupted:
-                        flags.append('"corrupted"')
-                        if scene:
-                            corrupt_of[li] = True
-                if d > 0:
-                    flags.append('"superseded"')
-            else:
-                event, ss, c = "discarded", -1, -1
-            s, rcv, _ = links[li]
-            out.append((self._RX % (
-                episode, step, names[li], s, rcv, c, event, ss, step - ss if p else -1, k, a,
-                d, corrupted, ",".join(flags))).encode())
-        if cid is not None:
-            self._put_many(cid, self._now(episode, step), out)
-        if scene:
-            ep.rx_step = step
-            ep.rx_flags = (present.tolist(), _row(delivery.stale, 1).tolist(), corrupt_of,
-                           _directive_cells(delivery.content, present),
-                           (~present & (arrived > 0)).tolist())
+        """One episode's deliveries: a batch of one for :meth:`on_deliver_batch`, so the
+        records of both are made by one piece of code."""
+        self.on_deliver_batch([episode], step, _BatchOfOne(delivery), topology)
 
     @staticmethod
     def _corrupted(ep: _Episode, topology, li: int, send_step: int, copy: int, kept: int,
@@ -817,19 +782,9 @@ class Recorder:
         cid = self._wire_keys.get(key)
         if cid is None:
             topic = S.wire_topic(key)
-            if not self._wants(topic):
-                cid = -1
-            elif self.options.split:
-                cid = topic  # resolved in the part being written (_current_id)
-                self._wire_key_of[topic] = key
-            else:
-                with self._lock:
-                    if self._closed:
-                        return
-                    cid = self._wire_channels.get(topic)
-                    if cid is None:
-                        self._wire_key_of[topic] = key
-                        cid = self._register_wire(topic)
+            cid = self._wire_channel(topic, key) if self._wants(topic) else -1
+            if cid is None:
+                return
             self._wire_keys[key] = cid
         if cid == -1:
             return
@@ -845,25 +800,30 @@ class Recorder:
             return
         cid = self._frame_keys.get(key)
         if cid is None:
-            if not self._wants(S.wire_topic(key)):  # filters name the wire topic
-                cid = -1
-            else:
-                topic = S.wire_topic(key) + S.FRAME_SUFFIX
-                if self.options.split:
-                    cid = topic
-                    self._wire_key_of[topic] = key
-                else:
-                    with self._lock:
-                        if self._closed:
-                            return
-                        cid = self._wire_channels.get(topic)
-                        if cid is None:
-                            self._wire_key_of[topic] = key
-                            cid = self._register_wire(topic)
+            topic = S.wire_topic(key)  # filters name the wire topic, not its frames
+            cid = self._wire_channel(topic + S.FRAME_SUFFIX, key) if self._wants(topic) else -1
+            if cid is None:
+                return
             self._frame_keys[key] = cid
         if cid == -1:
             return
         self._put(cid, self._now(0, 0), frame_json(key, payloads))
+
+    def _wire_channel(self, topic: str, key: str) -> int | str | None:
+        """The channel of wire (or frame) ``topic`` of ``key``, registered on first use; in
+        split mode the topic itself, resolved in the part being written (_current_id); None
+        once the writer is closed."""
+        if self.options.split:
+            self._wire_key_of[topic] = key
+            return topic
+        with self._lock:
+            if self._closed:
+                return None
+            cid = self._wire_channels.get(topic)
+            if cid is None:
+                self._wire_key_of[topic] = key
+                cid = self._register_wire(topic)
+            return cid
 
     def _register_wire(self, topic: str) -> int:
         """A wire channel (or a frame channel: topic ending in FRAME_SUFFIX) in the current

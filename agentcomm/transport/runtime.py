@@ -206,21 +206,29 @@ class Runtime:
         refused = self.check_error(key, message)
         return None if refused is None else str(refused)
 
+    def _accepted(self, k: str, payload: bytes) -> list[bytes]:
+        """The wire messages of one sample (a frame unpacked) that check out; each refused
+        one is counted and reported (:meth:`reject_error`)."""
+        if is_frame(payload):
+            try:
+                messages = unpack_frame(payload)
+            except WireError as exc:
+                self.reject_error(k, exc)
+                return []
+        else:
+            messages = [payload]
+        taken = []
+        for m in messages:
+            refused = self.check_error(k, m)
+            if refused is None:
+                taken.append(m)
+            else:
+                self.reject_error(k, refused)
+        return taken
+
     def _checked(self, handler: Callable[[str, bytes], None]) -> Callable[[str, bytes], None]:
         def checked(k: str, payload: bytes) -> None:
-            if is_frame(payload):
-                try:
-                    messages = unpack_frame(payload)
-                except WireError as exc:
-                    self.reject_error(k, exc)
-                    return
-            else:
-                messages = [payload]
-            for m in messages:
-                refused = self.check_error(k, m)
-                if refused is not None:
-                    self.reject_error(k, refused)
-                    continue
+            for m in self._accepted(k, payload):
                 handler(k, m)
         return checked
 
@@ -229,21 +237,7 @@ class Runtime:
         """As :meth:`_checked`, but the messages of one sample that check out go to
         ``handler(key, messages)`` together (none: no call)."""
         def checked(k: str, payload: bytes) -> None:
-            if is_frame(payload):
-                try:
-                    messages = unpack_frame(payload)
-                except WireError as exc:
-                    self.reject_error(k, exc)
-                    return
-            else:
-                messages = [payload]
-            taken = []
-            for m in messages:
-                refused = self.check_error(k, m)
-                if refused is not None:
-                    self.reject_error(k, refused)
-                    continue
-                taken.append(m)
+            taken = self._accepted(k, payload)
             if taken:
                 handler(k, taken)
         return checked
