@@ -264,17 +264,18 @@ def _row(a: Any, ndim: int) -> np.ndarray:
 
 
 class _BatchOfOne:
-    """One episode's Delivery seen as a batch of one: each array gets the leading E=1 axis
-    where it comes without it (content has two axes per episode, the rest one)."""
+    """One episode's arrays seen as a batch of one: each array gets the leading E=1 axis
+    where it comes without it.  ``ndim`` is an array's number of axes per episode (``ndims``
+    names those with another: a Delivery's content has two, its flags one)."""
 
-    __slots__ = ("_delivery",)
+    __slots__ = ("_of", "_ndim", "_ndims")
 
-    def __init__(self, delivery: Any) -> None:
-        self._delivery = delivery
+    def __init__(self, of: Any, ndim: int, ndims: dict[str, int] | None = None) -> None:
+        self._of, self._ndim, self._ndims = of, ndim, ndims or {}
 
     def __getattr__(self, name: str) -> np.ndarray:
-        a = np.asarray(getattr(self._delivery, name))
-        return a if a.ndim == (3 if name == "content" else 2) else a[None]
+        a = np.asarray(getattr(self._of, name))
+        return a if a.ndim == self._ndims.get(name, self._ndim) + 1 else a[None]
 
 
 class Recorder:
@@ -533,45 +534,8 @@ class Recorder:
            '"corrupted":%d,"flags":[%s]}')
 
     def on_transmit(self, episode: int, step: int, tx, topology) -> None:
-        reason = _row(tx.reason, 2)
-        li_, c_ = np.nonzero(reason != rules.NOT_SENT)
-        if not li_.size:
-            return
-        idx = (li_, c_)
-        ep = self._episodes.get(int(episode))
-        if ep is not None and ep.scene is not None:
-            kept, n, arrival = _row(tx.kept, 2), _row(tx.n, 2), _row(tx.arrival, 2)
-            fly = reason == rules.IN_FLIGHT
-            ep.tx_step = int(step)
-            ep.tx_flags = (((reason != rules.NOT_SENT) & ~fly).any(axis=1).tolist(),
-                           (fly & (kept < n)).any(axis=1).tolist(),
-                           (fly & (arrival > step)).any(axis=1).tolist())
-        cid = self._cid(S.TOPIC_TX)
-        if cid is None:  # not recorded (--record-exclude)
-            return
-        rs, ks = reason[idx].tolist(), _row(tx.kept, 2)[idx].tolist()
-        ns, bs = _row(tx.n, 2)[idx].tolist(), _row(tx.bits, 2)[idx].tolist()
-        arr = _row(tx.arrival, 2)[idx].tolist()
-        names = self._names(topology)
-        links = topology.links
-        episode, step = int(episode), int(step)
-        out = []
-        for li, c, r, k, nn, b, a in zip(li_.tolist(), c_.tolist(), rs, ks, ns, bs, arr,
-                                         strict=True):
-            flags = ""
-            if r == rules.IN_FLIGHT:
-                if k < nn and a > step:
-                    flags = '"truncated","delayed"'
-                elif k < nn:
-                    flags = '"truncated"'
-                elif a > step:
-                    flags = '"delayed"'
-            s, rcv, _ = links[li]
-            out.append((self._TX % (
-                episode, step, names[li], s, rcv, c,
-                "sent" if r == rules.IN_FLIGHT else "dropped", rules.REASONS[r], nn, k, b, a,
-                a - step if a >= 0 else -1, flags)).encode())
-        self._put_many(cid, self._now(episode, step), out)
+        """One episode's (L, C) Transmission: a batch of one for :meth:`on_transmit_batch`."""
+        self.on_transmit_batch([episode], step, _BatchOfOne(tx, 2), topology)
 
     def on_transmit_batch(self, episodes: list[int | None], step: int, tx, topology) -> None:
         """:meth:`on_transmit` for every row ``i`` of a proxy batch's (E, L, C) Transmission
@@ -698,7 +662,8 @@ class Recorder:
     def on_deliver(self, episode: int, step: int, delivery, topology) -> None:
         """One episode's deliveries: a batch of one for :meth:`on_deliver_batch`, so the
         records of both are made by one piece of code."""
-        self.on_deliver_batch([episode], step, _BatchOfOne(delivery), topology)
+        self.on_deliver_batch([episode], step, _BatchOfOne(delivery, 1, {"content": 2}),
+                              topology)
 
     @staticmethod
     def _corrupted(ep: _Episode, topology, li: int, send_step: int, copy: int, kept: int,
