@@ -93,6 +93,12 @@ def node_of(label: str) -> int:
     return _NODE_OF[label]
 
 
+@lru_cache(maxsize=1024)  # every tag made or checked names its recipient this way
+def _tag_id(label: str) -> bytes:
+    """The 2-byte recipient id of role ``label`` in a tag entry."""
+    return _U16.pack(node_of(label))
+
+
 def label_of(node: int) -> str:
     return _LABEL_OF.get(node) or f"agent-{int(node)}"
 
@@ -275,7 +281,7 @@ class RoleKeys:
             k = self.pairs.get(p)  # None for the signer itself
             if k is None:
                 continue  # a recipient this role shares no key with (e.g. no coordinator)
-            out.append(_U16.pack(node_of(p)))
+            out.append(_tag_id(p))
             out.append(hmac.digest(k, data, "sha256")[:TAG_SIZE])
             n += 1
         if n == 0 or n > 255:
@@ -297,7 +303,7 @@ class RoleKeys:
         if k is None:
             raise AuthError(f"bad tag: {self.label} takes nothing from {r.signer} on {suffix}")
         signed_len, tags = split_trailer(message)
-        me = _U16.pack(self.node)
+        me = _tag_id(self.label)
         for i in range(0, len(tags), TAG_ENTRY):
             if tags[i:i + 2] == me:
                 want = hmac.digest(k, self._topic(key) + message[:signed_len], "sha256")

@@ -215,7 +215,7 @@ class Node:
                 if r is None:
                     raise ProtocolError(f"delivery to {self.rt.config.label}, not a receiver",
                                         RejectKind.SPOOFED_SENDER)
-                dm = decode_data(payload)
+                dm = decode_data(payload, header)  # parsed above: not twice per copy
                 if dm.header.receiver != self.node:
                     raise ProtocolError(f"delivery for node {dm.header.receiver} on {key}",
                                         RejectKind.SPOOFED_SENDER)
