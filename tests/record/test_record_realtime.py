@@ -50,10 +50,11 @@ def test_realtime_run_replays_from_its_recording(tmp_path):
     doc = json.loads(res.stdout)
     eps = doc["episodes"]
     assert len(eps) == 2 and all(e["recorded"] is not None for e in eps)
-    # Realtime results are statistical: a copy landing within scheduling jitter of a
-    # deadline can be counted a step off, so not every episode must match on a busy machine;
-    # most do (all, on an idle one).
-    assert sum(bool(e["match"]) for e in eps) >= 1, eps
+    # A realtime episode replays exactly unless the host changed what was delivered or when
+    # agents acted (a copy released or received a step off, a late action), and then the
+    # run's fidelity monitor flagged it (issue 11): an unflagged mismatch is a defect, and a
+    # busy machine may flag any number.  The same rule as the realtime conformance test.
+    assert all(e["match"] or e["timing_flagged"] for e in eps), eps
     info = CliRunner().invoke(app, ["info", str(path), "--json"])
     links = json.loads(info.stdout)["links"]
     assert sum(s["dropped_loss"] for s in links.values()) > 0  # decisions were recorded
