@@ -35,7 +35,8 @@ def test_tasks_left_running_are_cancelled_at_the_end(monkeypatch, python) -> Non
     monkeypatch.setattr(sys, "version_info", python)
     cancelled = []
 
-    async def forever() -> None:
+    async def forever(started: asyncio.Event) -> None:
+        started.set()
         try:
             await asyncio.Event().wait()
         except asyncio.CancelledError:
@@ -43,8 +44,9 @@ def test_tasks_left_running_are_cancelled_at_the_end(monkeypatch, python) -> Non
             raise
 
     async def main() -> int:
-        asyncio.get_running_loop().create_task(forever())
-        await asyncio.sleep(0)
+        started = asyncio.Event()
+        asyncio.get_running_loop().create_task(forever(started))
+        await started.wait()  # the task is running when main returns
         return 3
 
     assert loop.run(main()) == 3

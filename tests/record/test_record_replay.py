@@ -341,33 +341,23 @@ def test_an_episode_cut_off_is_compared_kind_by_kind_up_to_where_each_ends(tmp_p
     from agentcomm.settings import ChannelSettings
     from agentcomm.tasks import make_task
 
+    def cut(name, last_step=None):
+        """Recorder hook ``name`` that drops episode 0 after ``last_step`` (None: all of it)."""
+        def hook(self, episode, *a, **k):
+            if episode or (last_step is not None and a[0] <= last_step):
+                getattr(super(Cut, self), name)(episode, *a, **k)
+        return hook
+
     class Cut(Recorder):
         """Episode 0 as a killed proxy leaves it: copies and truth to step 20, decisions to
         step 10, no end."""
 
-        def on_transmit(self, episode, step, *a):
-            if episode or step <= 20:
-                super().on_transmit(episode, step, *a)
-
-        def on_deliver(self, episode, step, *a):
-            if episode or step <= 20:
-                super().on_deliver(episode, step, *a)
-
-        def on_truth(self, episode, step, *a):
-            if episode or step <= 20:
-                super().on_truth(episode, step, *a)
-
-        def on_decisions(self, episode, step, *a):
-            if episode or step <= 10:
-                super().on_decisions(episode, step, *a)
-
-        def on_episode_end(self, episode, *a, **k):
-            if episode:
-                super().on_episode_end(episode, *a, **k)
-
-        def on_result(self, episode, *a):
-            if episode:
-                super().on_result(episode, *a)
+        on_transmit = cut("on_transmit", 20)
+        on_deliver = cut("on_deliver", 20)
+        on_truth = cut("on_truth", 20)
+        on_decisions = cut("on_decisions", 10)
+        on_episode_end = cut("on_episode_end")
+        on_result = cut("on_result")
 
     path = tmp_path / "cut.mcap"
     task = make_task("nav")
