@@ -165,6 +165,16 @@ def _peek(p: bytes) -> tuple | None:
     return None
 
 
+def _key_json(key: str) -> str:
+    """``key`` as JSON, cached (a run has few keys; every record names one)."""
+    k = _keys.get(key)
+    if k is None:
+        if len(_keys) >= _BODY_CACHE:
+            _keys.clear()
+        k = _keys[key] = _dumps(key)
+    return k
+
+
 def wire_json(key: str, payload: bytes) -> bytes:
     """``wire_record(key, payload)`` encoded, at a fraction of the cost."""
     f = _peek(payload)
@@ -184,11 +194,7 @@ def wire_json(key: str, payload: bytes) -> bytes:
     link = _names.get((sender, receiver))
     if link is None:
         link = _names.setdefault((sender, receiver), _dumps(S.link_name(sender, receiver)))
-    k = _keys.get(key)
-    if k is None:
-        if len(_keys) >= _BODY_CACHE:
-            _keys.clear()
-        k = _keys[key] = _dumps(key)
+    k = _key_json(key)
     raw = base64.b64encode(payload).decode("ascii")
     enc_name = _ENCODINGS[enc].name
     if kind == Kind.DATA:
@@ -206,11 +212,7 @@ def frame_json(key: str, payloads: list[bytes]) -> bytes:
     """One WireFrame record (schemas.WIRE_FRAME_SCHEMA) for ``payloads`` of ``key``: no
     per-message work but one length prefix, so the proxy's hot path stays per step."""
     frame = pack_frame(payloads)
-    k = _keys.get(key)
-    if k is None:
-        if len(_keys) >= _BODY_CACHE:
-            _keys.clear()
-        k = _keys[key] = _dumps(key)
+    k = _key_json(key)
     return b'{"key":%s,"count":%d,"size":%d,"raw":"%s"}' % (
         k.encode(), len(payloads), len(frame), base64.b64encode(frame))
 
