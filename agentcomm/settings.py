@@ -23,29 +23,22 @@ class SettingsError(ValueError):
 
 class RangeError(SettingsError):
     """One setting's own value is out of its range or of the wrong type, whatever the other
-    settings are (``--loss 7``); ``flag`` names it.  Cross-setting refusals stay plain
-    :class:`SettingsError`, so a caller that checks one value alone can tell the two apart."""
-
-    def __init__(self, message: str, flag: str) -> None:
-        super().__init__(message)
-        self.flag = flag
-
-    def __reduce__(self) -> tuple[type, tuple[str, str]]:  # pickles whole (Dask workers)
-        return (type(self), (str(self), self.flag))
+    settings are (``--loss 7``).  Cross-setting refusals stay plain :class:`SettingsError`,
+    so a caller that checks one value alone can tell the two apart."""
 
 
 def _check_range(name: str, value: float, lo: float, hi: float, flag: str) -> None:
     if not isinstance(value, (int, float)) or isinstance(value, bool) or math.isnan(value):
-        raise RangeError(f"{flag} must be a number, got {value!r}", flag)
+        raise RangeError(f"{flag} must be a number, got {value!r}")
     if not lo <= value <= hi:
-        raise RangeError(f"{flag} {value!r} is out of range: valid range is {lo} to {hi}", flag)
+        raise RangeError(f"{flag} {value!r} is out of range: valid range is {lo} to {hi}")
 
 
 def _check_int(name: str, value: int, lo: int, hi: int, flag: str) -> None:
     if not isinstance(value, int) or isinstance(value, bool):
-        raise RangeError(f"{flag} must be a whole number of steps, got {value!r}", flag)
+        raise RangeError(f"{flag} must be a whole number of steps, got {value!r}")
     if not lo <= value <= hi:
-        raise RangeError(f"{flag} {value!r} is out of range: valid range is {lo} to {hi}", flag)
+        raise RangeError(f"{flag} {value!r} is out of range: valid range is {lo} to {hi}")
 
 
 @dataclass(frozen=True)
