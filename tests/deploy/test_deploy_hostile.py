@@ -120,8 +120,17 @@ class Attack:
                 self._put(key, which)
         self.first_round.set()
         keys = list(KEYS)
+        rng = self.fuzzer.rng
         while not self.stop.wait(0.002):
-            self._put(self.fuzzer.rng.choice(keys))
+            # A replay needs a genuine message of its key to replay; most keys never carry
+            # one, and a replay drawn on such a key falls back to random bytes, so how many
+            # replays went out depended on timing.  A replay is aimed at a key that has one.
+            which = rng.choice(Fuzzer.GENERATORS)
+            if which == "_replay":
+                ready = [k for k in keys if self.fuzzer.replays.get(k)]
+                self._put(rng.choice(ready or keys), which)
+            else:
+                self._put(rng.choice(keys), which)
 
     def wait_reports(self, who: set[str], final: bool = False, timeout: float = 60.0) -> None:
         """Wait until every role in ``who`` has published its rejection counts (proof that it
