@@ -35,9 +35,28 @@ def purpose(name: str) -> int:
 def _mix(z: np.ndarray) -> np.ndarray:
     """SplitMix64 finaliser; wraps modulo 2**64 (numpy integer arrays wrap silently)."""
     z = z + _GOLDEN
-    z = (z ^ (z >> _S30)) * _M1
-    z = (z ^ (z >> _S27)) * _M2
-    return z ^ (z >> _S31)
+    if not (isinstance(z, np.ndarray) and z.ndim):  # a scalar: no buffer to reuse
+        z = (z ^ (z >> _S30)) * _M1
+        z = (z ^ (z >> _S27)) * _M2
+        return z ^ (z >> _S31)
+    return _mix_rest(z, np.empty_like(z))
+
+
+def _mix_rest(z: np.ndarray, tmp: np.ndarray, last: bool = True) -> np.ndarray:
+    """The finaliser after its first addition, in place on ``z`` (a fresh array) with one
+    scratch array: the same values as the expression form, without a temporary per operation
+    (a block of draws is memory-bound).  ``last=False`` leaves out the final xor-shift, which
+    changes none of the top 33 bits (for callers that keep only those)."""
+    np.right_shift(z, _S30, out=tmp)
+    z ^= tmp
+    z *= _M1
+    np.right_shift(z, _S27, out=tmp)
+    z ^= tmp
+    z *= _M2
+    if last:
+        np.right_shift(z, _S31, out=tmp)
+        z ^= tmp
+    return z
 
 
 def hash64(seed, purpose_id: int, *keys) -> np.ndarray:
@@ -50,6 +69,20 @@ def hash64(seed, purpose_id: int, *keys) -> np.ndarray:
         for k in keys:
             h = _mix(h ^ np.asarray(k, dtype=np.uint64))
     return h
+
+
+def top16(seed, purpose_id: int, *keys) -> np.ndarray:
+    """``hash64(seed, purpose_id, *keys) >> 48`` as uint16, cheaper: the last key (the wide
+    one) is mixed in place and without the final xor-shift, whose shift by 31 reaches none of
+    the top 16 bits.  Bit for bit the same draws."""
+    with np.errstate(over="ignore"):
+        z = hash64(seed, purpose_id, *keys[:-1]) ^ np.asarray(keys[-1], dtype=np.uint64)
+        if not (isinstance(z, np.ndarray) and z.ndim):  # a scalar: the plain form
+            return (_mix(z) >> np.uint64(48)).astype(np.uint16)
+        z += _GOLDEN
+        z = _mix_rest(z, np.empty_like(z), last=False)
+    z >>= np.uint64(48)
+    return z.astype(np.uint16)
 
 
 def uniform(seed, purpose_id: int, *keys) -> np.ndarray:

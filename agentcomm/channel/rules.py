@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agentcomm.draws import hash64, integers, purpose, uniform
+from agentcomm.draws import integers, purpose, top16, uniform
 
 P_LOSS = purpose("loss")
 P_GILBERT = purpose("gilbert-elliott")
@@ -168,8 +168,7 @@ def is_refresh(step, phase, period) -> np.ndarray:
 def conflict_draws(seed, link, step, copy, elements) -> np.ndarray:
     """16-bit uniform draw per element of a copy; element ``i`` conflicts when
     ``draw < conflict_threshold(p)``.  16 bits resolve every SPEC severity (multiples of 4 %)."""
-    return (hash64(seed, P_CONFLICT, link, step, copy, elements) >> np.uint64(48)).astype(
-        np.uint16)
+    return top16(seed, P_CONFLICT, link, step, copy, elements)
 
 
 def conflict_threshold(p) -> np.ndarray:

@@ -73,11 +73,14 @@ def decode_directive(received: np.ndarray, seeds: np.ndarray, agents: np.ndarray
     if maybe.any():
         ei, ai = np.nonzero(maybe)
         rows = flat.take(np.flatnonzero(maybe), axis=0)
-        r, c = np.divmod(np.flatnonzero(rows == peak[ei, ai][:, None]), d)
-        count = np.bincount(r, minlength=len(ei))
+        ties = rows == peak[ei, ai][:, None]
+        count = np.count_nonzero(ties, axis=1)
         k = integers(count, np.asarray(seeds, np.uint64)[ei], P_TIE,
                      np.asarray(agents, np.uint64)[ai], step)
-        target[ei, ai] = c[np.cumsum(count) - count + k]  # the k-th maximum of each row
+        # The k-th maximum of each row: flat positions of all ties in row order, one picked
+        # per row (only the picked ones are turned back into cells).
+        picked = np.flatnonzero(ties)[np.cumsum(count) - count + k]
+        target[ei, ai] = picked - np.arange(len(ei)) * d
     return np.where(peak >= DIRECTIVE_THRESHOLD, target, -1)
 
 
