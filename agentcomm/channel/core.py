@@ -224,6 +224,7 @@ class Channel:
         # Duplicates arrive as second instances of a slot: those batches scan the window.
         self._due_on = self.dup_arrival is None
         self._due: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._due_now: tuple[int, np.ndarray] = (-1, np.zeros((e, L, C), bool))  # depth 1
         self.load = Load(np.zeros(e, np.int64), np.zeros(e, np.int64), np.zeros(e, np.int64))
 
     # ------------------------------------------------------------------------------------------
@@ -385,6 +386,11 @@ class Channel:
         of this step's copies the lowest index is written last and wins.  This is what
         :meth:`_scan_arrivals` finds, without scanning the window every step.
         """
+        if self.depth == 1:
+            # Every copy in flight arrives in its own step: keep this step's decisions as
+            # they are (what the ring would hold, read at once by ``_take_arrivals``).
+            self._due_now = (t, ok)
+            return
         el = ok.shape[0] * ok.shape[1]
         if self._due is None:
             # One slot more than ``depth``: copies not in flight are written there, never read.
@@ -405,6 +411,16 @@ class Channel:
     def _take_arrivals(self, t: int):
         """(present, send_step, copy, arrived) per link at ``t`` from the noted arrivals; the
         slot is emptied for the arrival step ``t + depth``."""
+        if self.depth == 1:
+            sent_at, ok = self._due_now
+            if sent_at == t:
+                self._due_now = (-1, ok)  # read once, as a ring slot is emptied
+                arrived = np.count_nonzero(ok, axis=-1)
+                present = arrived > 0
+                # Of one step's copies the lowest index is the newest (see _note_arrivals).
+                copy = ok.argmax(axis=-1) if ok.shape[-1] > 1 else np.zeros(arrived.shape,
+                                                                           np.int64)
+                return present, np.where(present, t, -1), copy, arrived
         if self._due is None:  # nothing was ever transmitted
             e, L = len(self.seeds), len(self.links)
             zero = np.zeros((e, L), np.int64)

@@ -195,10 +195,11 @@ def apply_conflict(content: np.ndarray, n_kept, draws: np.ndarray, threshold, se
     # below, so ``maximum(content, hit)`` is exact; a ``where`` on a random mask is ~6x slower
     # (branch misprediction).
     out = np.maximum(content, hit, dtype=content.dtype)
-    # Positives are sparse: find them once (flat: far cheaper than an N-d nonzero), then the
-    # hit ones among them move.
-    flat = np.flatnonzero(content.reshape(-1) > 0)
-    flat = flat[hit.reshape(-1)[flat]]
+    # The hit positives move: one flat nonzero of their mask (far cheaper than an N-d
+    # nonzero, and cheaper than listing every positive first once positives are not rare).
+    positive = content > 0
+    positive &= hit
+    flat = np.flatnonzero(positive)
     if flat.size:
         row, col = np.divmod(flat, d)
         lead = np.unravel_index(row, content.shape[:-1])
