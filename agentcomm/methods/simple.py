@@ -43,7 +43,12 @@ class EventTriggered(Stateless):
         self.threshold = threshold
 
     def encode(self, vectors: np.ndarray, ctx: EncodeContext) -> Outgoing:
-        return single_copy(vectors, np.abs(vectors).sum(axis=-1) > self.threshold, F32_BITS)
+        # Non-negative vectors (every built-in task's) are their own absolute values: one fast
+        # pass (min) instead of a temporary; the sums and so the decisions are the same.
+        # (NaN fails ``>= 0`` and takes the general form.)
+        norm = (vectors.sum(axis=-1) if vectors.size and vectors.min() >= 0
+                else np.abs(vectors).sum(axis=-1))
+        return single_copy(vectors, norm > self.threshold, F32_BITS)
 
     def params(self):
         return {"threshold": self.threshold}
