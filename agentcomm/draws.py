@@ -35,7 +35,7 @@ def purpose(name: str) -> int:
 def _mix(z: np.ndarray) -> np.ndarray:
     """SplitMix64 finaliser; wraps modulo 2**64 (numpy integer arrays wrap silently)."""
     z = z + _GOLDEN
-    if not (isinstance(z, np.ndarray) and z.ndim):  # a scalar: no buffer to reuse
+    if not (isinstance(z, np.ndarray) and z.size >= 4096):  # small: fewer calls win
         z = (z ^ (z >> _S30)) * _M1
         z = (z ^ (z >> _S27)) * _M2
         return z ^ (z >> _S31)
@@ -77,7 +77,7 @@ def top16(seed, purpose_id: int, *keys) -> np.ndarray:
     the top 16 bits.  Bit for bit the same draws."""
     with np.errstate(over="ignore"):
         z = hash64(seed, purpose_id, *keys[:-1]) ^ np.asarray(keys[-1], dtype=np.uint64)
-        if not (isinstance(z, np.ndarray) and z.ndim):  # a scalar: the plain form
+        if not (isinstance(z, np.ndarray) and z.size >= 4096):  # small: the plain form
             return (_mix(z) >> np.uint64(48)).astype(np.uint16)
         z += _GOLDEN
         z = _mix_rest(z, np.empty_like(z), last=False)

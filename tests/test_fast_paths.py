@@ -11,10 +11,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from agentcomm import draws
 from agentcomm.channel import Channel
 from agentcomm.core import Outgoing, Topology
 from agentcomm.rows import copy_rows, weighted_max
 from agentcomm.settings import ChannelSettings
+from agentcomm.tasks import grid, make_task
 
 CASES = [
     ChannelSettings(latency_ms=120, async_steps=3, loss=0.3),
@@ -44,9 +46,14 @@ def _deliveries(settings: list[ChannelSettings], noted: bool, steps: int = 25):
     return out
 
 
-@pytest.mark.parametrize("mixed", [False, True])
+#: No delay at all: depth 1, where this step's decisions are the arrivals (no ring of slots).
+UNDELAYED = [ChannelSettings(loss=0.3), ChannelSettings(bandwidth=0.95, conflict=0.2),
+             ChannelSettings(stale_steps=2, loss=0.2)]
+
+
+@pytest.mark.parametrize("mixed", [False, True, "undelayed"])
 def test_noted_arrivals_equal_the_window_scan(mixed):
-    settings = CASES if mixed else [CASES[0]] * 3
+    settings = {False: [CASES[0]] * 3, True: CASES, "undelayed": UNDELAYED}[mixed]
     noted, scanned = _deliveries(list(settings), True), _deliveries(list(settings), False)
     handed = 0
     for a, b in zip(noted, scanned, strict=True):
@@ -86,3 +93,65 @@ def test_weighted_max_equals_the_broadcast_expression():
         want = (w[..., None] * content).max(axis=2)
         assert got.dtype == want.dtype
         np.testing.assert_array_equal(got, want)
+
+
+def _mix_expression(z):
+    z = z + draws._GOLDEN
+    z = (z ^ (z >> draws._S30)) * draws._M1
+    z = (z ^ (z >> draws._S27)) * draws._M2
+    return z ^ (z >> draws._S31)
+
+
+@pytest.mark.parametrize("n", [1, 50, 5000])
+def test_in_place_hash_and_top16_equal_the_expression(n):
+    rng = np.random.default_rng(4)
+    seed = rng.integers(0, 2**63, (n, 1), dtype=np.uint64)
+    elements = np.arange(400, dtype=np.uint64)[None, :]
+    with np.errstate(over="ignore"):
+        want = _mix_expression(_mix_expression(_mix_expression(seed ^ np.uint64(11))
+                                               ^ np.uint64(3)) ^ elements)
+    np.testing.assert_array_equal(draws.hash64(seed, 11, 3, elements), want)
+    np.testing.assert_array_equal(draws.top16(seed, 11, 3, elements),
+                                  (want >> np.uint64(48)).astype(np.uint16))
+    assert draws.top16(7, 11, 3) == (draws.hash64(7, 11, 3) >> np.uint64(48))
+
+
+def test_random_walks_of_a_batch_equal_the_per_step_draws():
+    seeds, agents = np.array([5, 9, 3, 5]), np.arange(4)
+    walks = grid.random_walks(seeds, agents, 12)
+    for t in range(12):
+        np.testing.assert_array_equal(walks[t], grid.random_walk(seeds, agents, t))
+    task = make_task("nav")  # the cache follows the seeds it is asked for
+    obs = np.zeros((4, 4, 2), np.int64)
+    received = np.zeros((4, 4, task.dim), np.float32)
+    for s in (seeds, seeds[::-1].copy(), seeds):
+        np.testing.assert_array_equal(task.act(obs, received, s, agents, 3)[..., 0],
+                                      grid.random_walk(s, agents, 3))
+
+
+def _decode_reference(received, seeds, agents, step):
+    """The directive decode as it was written before issue 14's speed work."""
+    d = received.shape[-1]
+    flat = received.reshape(-1, d)
+    target = flat.argmax(axis=-1).reshape(received.shape[:-1])
+    peak = flat.max(axis=-1).reshape(received.shape[:-1])
+    maybe = (flat.sum(axis=-1).reshape(peak.shape) > peak) & (peak >= 0.5)
+    ei, ai = np.nonzero(maybe)
+    rows = flat[np.flatnonzero(maybe)]
+    r, c = np.divmod(np.flatnonzero(rows == peak[ei, ai][:, None]), d)
+    count = np.bincount(r, minlength=len(ei))
+    k = draws.integers(count, np.asarray(seeds, np.uint64)[ei], grid.P_TIE,
+                       np.asarray(agents, np.uint64)[ai], step)
+    target[ei, ai] = c[np.cumsum(count) - count + k]
+    return np.where(peak >= 0.5, target, -1)
+
+
+def test_directive_decode_equals_the_reference_on_tie_rows():
+    rng = np.random.default_rng(5)
+    received = (rng.random((60, 4, 400)) < 0.3).astype(np.float32)
+    received[::3] *= np.float32(0.4)  # no directive: below the threshold
+    received[1::7] = 0.0
+    seeds, agents = np.arange(60) % 7, np.arange(4)
+    got = grid.decode_directive(received, seeds, agents, 9)
+    np.testing.assert_array_equal(got, _decode_reference(received, seeds, agents, 9))
+    assert (got >= 0).sum() > 100

@@ -26,6 +26,9 @@ class DirectedTask(Task):
         self.dim = grid_size * grid_size
         self.topology = Topology.coordinator_to_agents(n_agents)
         self.agent_ids = np.arange(n_agents)
+        # Random-walk moves of the last (seeds, agents) that acted, for every step: a cache of
+        # pure draws (grid.random_walks), so it changes no result.
+        self._walks: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def goals(self, seeds: np.ndarray) -> np.ndarray:
         """(E, N, n_goals) goal cells, in the order the coordinator hands them out."""
@@ -43,9 +46,11 @@ class DirectedTask(Task):
         """(E, N) the goal cell each agent is on its way to; -1 once it has finished."""
         prog = world["progress"]
         done = prog >= self.n_goals
-        goal = np.take_along_axis(world["goals"], np.minimum(prog, self.n_goals - 1)[..., None],
-                                  axis=-1)[..., 0]
-        return np.where(done, -1, goal)
+        goals = world["goals"]
+        flat = goals.reshape(-1)  # one flat take: take_along_axis builds index grids first
+        k = goals.shape[-1]
+        idx = np.arange(0, flat.size, k).reshape(prog.shape) + np.minimum(prog, self.n_goals - 1)
+        return np.where(done, -1, flat.take(idx))
 
     def observe(self, world: World, step: int) -> np.ndarray:
         return world["pos"].copy()
@@ -58,9 +63,20 @@ class DirectedTask(Task):
 
     def act(self, obs, received, seeds, agents, step):
         target = grid.decode_directive(received, seeds, agents, step)
-        walk = grid.random_walk(seeds, agents, step)
+        walk = self._walk(seeds, agents, step)
         move = np.where(target >= 0, grid.toward(obs, target, self.g), walk)
         return move[..., None]
+
+    def _walk(self, seeds: np.ndarray, agents: np.ndarray, step: int) -> np.ndarray:
+        """``grid.random_walk(seeds, agents, step)``, from the per-batch cache when it holds
+        these seeds and agents."""
+        if not 0 <= step < self.n_steps:
+            return grid.random_walk(seeds, agents, step)
+        c = self._walks
+        if c is None or not (np.array_equal(c[0], seeds) and np.array_equal(c[1], agents)):
+            seeds, agents = np.array(seeds), np.array(agents)
+            c = self._walks = (seeds, agents, grid.random_walks(seeds, agents, self.n_steps))
+        return c[2][step]
 
     def advance(self, world: World, actions: np.ndarray, step: int) -> None:
         world["pos"] = grid.apply_moves(world["pos"], actions[..., 0], self.g)

@@ -26,17 +26,30 @@ def cells(pos: np.ndarray, g: int) -> np.ndarray:
 def positions(cell: np.ndarray, g: int) -> np.ndarray:
     """(...) cell indices -> (..., 2) row/col positions."""
     cell = np.asarray(cell, dtype=np.int64)
-    return np.stack([cell // g, cell % g], axis=-1)
+    out = np.empty(cell.shape + (2,), dtype=np.int64)
+    np.divmod(cell, g, out=(out[..., 0], out[..., 1]))  # (one call: np.stack is slow to call)
+    return out
 
 
 def apply_moves(pos: np.ndarray, moves: np.ndarray, g: int) -> np.ndarray:
-    return np.clip(pos + MOVES[moves], 0, g - 1)
+    out = pos + MOVES[moves]
+    np.maximum(out, 0, out=out)  # a clip, in place (np.clip costs more to call than to run)
+    np.minimum(out, g - 1, out=out)
+    return out
 
 
 def random_walk(seeds: np.ndarray, agents: np.ndarray, step: int) -> np.ndarray:
     """(E, n) uniformly random moves among the four directions."""
     return integers(4, np.asarray(seeds, np.uint64)[:, None], P_WALK,
                     np.asarray(agents, np.uint64)[None, :], step)
+
+
+def random_walks(seeds: np.ndarray, agents: np.ndarray, n_steps: int) -> np.ndarray:
+    """(T, E, n) :func:`random_walk` of every step ``0..T-1`` in one call: the same draws
+    (each is a pure function of its keys), made once per batch instead of once per step."""
+    return integers(4, np.asarray(seeds, np.uint64)[None, :, None], P_WALK,
+                    np.asarray(agents, np.uint64)[None, None, :],
+                    np.arange(n_steps, dtype=np.uint64)[:, None, None])
 
 
 def toward(pos: np.ndarray, target_cell: np.ndarray, g: int) -> np.ndarray:
