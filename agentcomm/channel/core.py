@@ -144,7 +144,7 @@ class Channel:
 
         # D2: loss probability per copy under each episode's loss model (channel/loss.py).
         p_loss = loss.copy_loss_probability(settings, self.seeds, self.links, T, C)
-        self.lost = np.zeros((e, L, T, C), dtype=bool)
+        self.lost = self._no_loss = np.zeros((e, L, T, C), dtype=bool)
         if (p_loss > 0).any():
             self.lost = rules.loss_drops(seed, link, step, copy, p_loss)
         # D1 + D4
@@ -220,6 +220,7 @@ class Channel:
         self.handed_step = np.full((e, L), -1, dtype=np.int64)
         self.handed_copy = np.zeros((e, L), dtype=np.int64)
         self._size_table: np.ndarray | None = None
+        self._index_base: np.ndarray | None = None  # of _copy_index, made at first use
         # Arrivals by step, filled at transmit and read by ``deliver`` (see ``_note_arrivals``).
         # Duplicates arrive as second instances of a slot: those batches scan the window.
         self._due_on = self.dup_arrival is None
@@ -262,11 +263,18 @@ class Channel:
         else:
             kept = rules.kept_by_capacity(n, bits, p.capacity_bits[:, None, None])
             squeeze = rules.DROP_BANDWIDTH
-        lost = self.lost[:, :, t] & sent
-        squeezed = sent & ~lost & (kept == 0) & (n > 0)
         reason = np.where(sent, rules.IN_FLIGHT, rules.NOT_SENT)
-        reason = np.where(lost, rules.DROP_LOSS, reason)
-        reason = np.where(squeezed, squeeze, reason)
+        # Steps of a batch without loss draws (the array made at init, never replaced by a
+        # recording) or without a size rule (kept is n: nothing is squeezed) skip those masks.
+        lost = None if self.lost is self._no_loss else self.lost[:, :, t] & sent
+        if lost is not None:
+            reason = np.where(lost, rules.DROP_LOSS, reason)
+        squeezed = None
+        if self._budget_on or self._capacity_on:
+            squeezed = sent & (kept == 0) & (n > 0)
+            if lost is not None:
+                squeezed &= ~lost
+            reason = np.where(squeezed, squeeze, reason)
         extra = 0
         if self._queue_on:  # a rate-limited link: copies wait in its queue or are dropped
             entered = sent & ~((kept == 0) & (n > 0))
@@ -280,7 +288,9 @@ class Channel:
         if self._contention_on:
             # Shared medium: every copy on the air this step contends, lost ones included
             # (copies squeezed out by bandwidth or budget, or refused by a full queue, are not).
-            air = sent & ~squeezed & (reason != rules.DROP_QUEUE)
+            air = sent & (reason != rules.DROP_QUEUE)
+            if squeezed is not None:
+                air &= ~squeezed
             hit = contention.collisions(self.seeds, self.links, t, air, p.mac, p.slots,
                                         p.csma_a)
             reason = np.where(hit & (reason == rules.IN_FLIGHT), rules.DROP_COLLISION, reason)
@@ -290,7 +300,9 @@ class Channel:
         if self._due_on:  # (a copy later than max_delay would never be in the window)
             self._note_arrivals(t, ok & (arrival <= t + self.max_delay), arrival)
         if self.dup_arrival is not None:  # the network's second instance of a passed copy
-            passed = sent & ~squeezed & self._dup_made[:, :, t]
+            passed = sent & self._dup_made[:, :, t]
+            if squeezed is not None:
+                passed &= ~squeezed
             self.dup_arrival[:, :, t] = np.where(passed, t + self._dup_delay[:, :, t], -1)
         self.kept[:, :, t] = kept
         if self._ber_on:
@@ -559,7 +571,10 @@ class Channel:
     def _copy_index(self, send_step: np.ndarray, copy: np.ndarray) -> np.ndarray:
         """Flat index of (e, l, s, c) into the (E, L, T, C) decision arrays."""
         e, L = send_step.shape
-        base = (np.arange(e)[:, None] * L + np.arange(L)[None, :]) * self.n_steps
+        base = self._index_base
+        if base is None or base.shape != (e, L):
+            base = self._index_base = (np.arange(e)[:, None] * L + np.arange(L)[None, :]) \
+                * self.n_steps
         return (base + np.maximum(send_step, 0)) * self.copies + copy
 
     def _content(self, present, send_step, kept, borrow: bool = False) -> np.ndarray:
