@@ -155,3 +155,18 @@ def test_directive_decode_equals_the_reference_on_tie_rows():
     got = grid.decode_directive(received, seeds, agents, 9)
     np.testing.assert_array_equal(got, _decode_reference(received, seeds, agents, 9))
     assert (got >= 0).sum() > 100
+
+
+def test_kept_sensing_draws_equal_fresh_ones(monkeypatch):
+    from agentcomm.tasks import perception
+
+    seeds = np.array([3, 11, 40])
+    fresh = perception._sensing_draws(seeds, 4, 5, 16)
+    kept = perception._sensing(seeds, 4, 5, 16)
+    np.testing.assert_array_equal(kept, fresh)
+    assert not kept.flags.writeable  # shared by later batches: nobody may write it
+    assert perception._sensing(seeds, 4, 5, 16) is kept
+    monkeypatch.setattr(perception, "SENSE_CACHE_ELEMENTS", 10)  # too large to keep
+    big = perception._sensing(seeds, 4, 5, 16)
+    assert big is not kept and big.flags.writeable
+    np.testing.assert_array_equal(big, fresh)

@@ -7,6 +7,8 @@ they are set so that clean F1 is near the published 95.8.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from agentcomm.core import Task, Topology, World
@@ -17,6 +19,32 @@ P_SENSE = purpose("cp-sense")
 P_OBJ_MOVE = purpose("cp-object-move")
 P_OBJ_DIR = purpose("cp-object-direction")
 _NEIGHBOURS = np.array([[-1, 0], [1, 0], [0, -1], [0, 1]])
+
+
+#: Largest block of sensing draws kept for the next batches (elements: 16 MB of float32).
+SENSE_CACHE_ELEMENTS = 4 * 1024 * 1024
+
+
+def _sensing(seeds: np.ndarray, n_agents: int, n_steps: int, dim: int) -> np.ndarray:
+    """(S, N, T, D) sensing draws of the distinct ``seeds``.  A sweep resets CP with the same
+    30 seeds in every batch (25 times), so small blocks are kept (read-only: pure draws)."""
+    if len(seeds) * n_agents * n_steps * dim <= SENSE_CACHE_ELEMENTS:
+        return _sensing_kept(tuple(seeds.tolist()), n_agents, n_steps, dim)
+    return _sensing_draws(seeds, n_agents, n_steps, dim)
+
+
+@functools.lru_cache(maxsize=4)
+def _sensing_kept(seeds: tuple[int, ...], n_agents: int, n_steps: int, dim: int) -> np.ndarray:
+    sense = _sensing_draws(np.array(seeds, dtype=np.int64), n_agents, n_steps, dim)
+    sense.flags.writeable = False
+    return sense
+
+
+def _sensing_draws(seeds: np.ndarray, n_agents: int, n_steps: int, dim: int) -> np.ndarray:
+    return uniform(seeds.astype(np.uint64)[:, None, None, None], P_SENSE,
+                   np.arange(n_agents, dtype=np.uint64)[None, :, None, None],
+                   np.arange(n_steps, dtype=np.uint64)[None, None, :, None],
+                   np.arange(dim, dtype=np.uint64)[None, None, None, :]).astype(np.float32)
 
 
 class Perception(Task):
@@ -58,11 +86,7 @@ class Perception(Task):
         # Sensing draws depend only on (seed, agent, step, cell): draw them once per distinct
         # seed (a sweep repeats the same 30 seeds at every severity) and index.
         uniq, inv = np.unique(seeds, return_inverse=True)
-        sense = uniform(uniq.astype(np.uint64)[:, None, None, None], P_SENSE,
-                        np.arange(self.n_agents, dtype=np.uint64)[None, :, None, None],
-                        np.arange(self.n_steps, dtype=np.uint64)[None, None, :, None],
-                        np.arange(self.dim, dtype=np.uint64)[None, None, None, :]
-                        ).astype(np.float32)
+        sense = _sensing(uniq, self.n_agents, self.n_steps, self.dim)
         arrays = {"objects": objects, "sense": sense, "sense_index": inv.reshape(-1)}
         if self.object_speed == 0:
             # Static scene: every observation of the episode is known now; keep them per seed.
