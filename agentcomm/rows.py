@@ -38,3 +38,14 @@ def weighted_max(w: np.ndarray, content: np.ndarray) -> np.ndarray:
         np.multiply(w[:, :, k, None], content[:, :, k], out=tmp)
         np.maximum(out, tmp, out=out)
     return out
+
+
+def count_true(mask: np.ndarray) -> np.ndarray:
+    """``np.count_nonzero(mask, axis=-1)`` of a boolean array, as int64, cheaper: a bool is one
+    byte holding 0 or 1, so a contiguous row of a multiple of 8 of them is counted by the
+    population count of its 64-bit words (numpy's axis count casts every element first)."""
+    d = mask.shape[-1] if mask.ndim else 0
+    if (mask.dtype == np.bool_ and d and d % 8 == 0 and mask.flags.c_contiguous
+            and hasattr(np, "bitwise_count")):
+        return np.bitwise_count(mask.view(np.uint64)).sum(axis=-1, dtype=np.int64)
+    return np.count_nonzero(mask, axis=-1).astype(np.int64, copy=False)

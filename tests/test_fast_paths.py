@@ -14,7 +14,7 @@ import pytest
 from agentcomm import draws
 from agentcomm.channel import Channel
 from agentcomm.core import Outgoing, Topology
-from agentcomm.rows import copy_rows, weighted_max
+from agentcomm.rows import copy_rows, count_true, weighted_max
 from agentcomm.settings import ChannelSettings
 from agentcomm.tasks import grid, make_task
 
@@ -170,3 +170,13 @@ def test_kept_sensing_draws_equal_fresh_ones(monkeypatch):
     big = perception._sensing(seeds, 4, 5, 16)
     assert big is not kept and big.flags.writeable
     np.testing.assert_array_equal(big, fresh)
+
+
+@pytest.mark.parametrize("shape", [(7, 400), (3, 5, 16), (4, 13), (6, 0), (2, 24)])
+def test_count_true_equals_count_nonzero(shape):
+    rng = np.random.default_rng(6)
+    mask = rng.random(shape) < 0.3
+    for m in (mask, mask[..., ::2], mask[::2]):  # contiguous or not, any width
+        got = count_true(m)
+        np.testing.assert_array_equal(got, np.count_nonzero(m, axis=-1))
+        assert got.dtype == np.int64

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from agentcomm.draws import integers, purpose
+from agentcomm.rows import count_true
 
 P_WALK = purpose("random-walk")
 P_TIE = purpose("argmax-tie")
@@ -87,7 +88,7 @@ def decode_directive(received: np.ndarray, seeds: np.ndarray, agents: np.ndarray
         ei, ai = np.nonzero(maybe)
         rows = flat.take(np.flatnonzero(maybe), axis=0)
         ties = rows == peak[ei, ai][:, None]
-        count = np.count_nonzero(ties, axis=1)
+        count = count_true(ties)
         k = integers(count, np.asarray(seeds, np.uint64)[ei], P_TIE,
                      np.asarray(agents, np.uint64)[ai], step)
         # The k-th maximum of each row: flat positions of all ties in row order, one picked

@@ -13,6 +13,7 @@ import numpy as np
 
 from agentcomm.core import Task, Topology, World
 from agentcomm.draws import integers, per_seed, permutation, purpose, uniform
+from agentcomm.rows import count_true
 
 P_OBJECTS = purpose("cp-objects")
 P_SENSE = purpose("cp-sense")
@@ -132,9 +133,9 @@ class Perception(Task):
         occ = world.arrays.get("occupied")
         if occ is None:  # moving objects: recompute every step
             occ = self.object_map(world)
-        tp = np.count_nonzero(team & occ, axis=-1)
-        fp = np.count_nonzero(team, axis=-1) - tp
-        fn = np.count_nonzero(occ, axis=-1) - tp
+        tp = count_true(team & occ)
+        fp = count_true(team) - tp
+        fn = count_true(occ) - tp
         world["tp"] += tp
         world["fp"] += fp
         world["fn"] += fn
