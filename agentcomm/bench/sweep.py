@@ -159,14 +159,20 @@ def run_bench(settings: BenchSettings, progress: ProgressFn | None = None,
             silent = method.copies == 0
             quiet = ChannelSettings(step_ms=settings.channel.step_ms)
             # Deduplicate (channel, seed) pairs; a silent method sees one channel only.
+            # (Channels are compared once per condition, not once per episode: hashing a
+            # settings object costs more than the rest of this loop.)
             key_of = {}
             unique: dict[tuple, int] = {}
+            channel_id: dict[ChannelSettings, int] = {}
+            channels: list[ChannelSettings] = []
             for ci, cond in enumerate(conditions):
                 ch = quiet if silent else cond.channel
+                c = channel_id.setdefault(ch, len(channel_id))
+                if c == len(channels):
+                    channels.append(ch)
                 for e, seed in enumerate(seeds):
-                    key = (ch, seed)
-                    key_of[(ci, e)] = unique.setdefault(key, len(unique))
-            keys = list(unique)
+                    key_of[(ci, e)] = unique.setdefault((c, seed), len(unique))
+            keys = [(channels[c], seed) for c, seed in unique]
             limit = batch_limit(task)
             chunks = [group[lo : lo + limit] for group in _groups(keys)
                       for lo in range(0, len(group), limit)]
@@ -197,11 +203,15 @@ def run_bench(settings: BenchSettings, progress: ProgressFn | None = None,
                                settings.policy)
                       for p, chunk in flat], done)
     batches = len(flat)
+    columns: dict[int, dict[str, list]] = {}  # per batch result, its columns as Python floats
     for k, p in enumerate(plans):
         for ci, cond in enumerate(conditions):
             for e, seed in enumerate(seeds):
                 res, j = perf[(k, p.key_of[(ci, e)])]
-                records.append(_record(p.task, p.method, cond, labels[ci], e, seed, res, j))
+                col = columns.get(id(res))
+                if col is None:
+                    col = columns[id(res)] = _columns(res)
+                records.append(_record_of(p.task, p.method, cond, labels[ci], e, seed, col, j))
     summary = summarize_records(records)
     # A design's rows carry every dimension's level (results.csv): keep each label's channel.
     extra = ({"channels": {c.label: c.channel for c in conditions}}
@@ -221,11 +231,14 @@ def _groups(keys: list[tuple]) -> list[list[int]]:
     """Indices of unique episodes grouped by which impairments are active (clean episodes join
     the largest group: a clean episode costs the same in any batch)."""
     by: dict[frozenset, list[int]] = defaultdict(list)
-    active: dict[ChannelSettings, frozenset] = {}  # a few channels, each with many seeds
+    # A few channel objects, each with many seeds: looked up by identity (equal objects have
+    # equal active sets), which is far cheaper than hashing the settings every time.
+    active: dict[int, frozenset] = {}
     for i, (ch, _) in enumerate(keys):
-        if ch not in active:
-            active[ch] = frozenset(k for k in ch.active() if k != "step_ms")
-        by[active[ch]].append(i)
+        a = active.get(id(ch))
+        if a is None:
+            a = active[id(ch)] = frozenset(k for k in ch.active() if k != "step_ms")
+        by[a].append(i)
     clean = by.pop(frozenset(), [])
     groups = sorted(by.values(), key=len, reverse=True)
     if groups:
@@ -235,12 +248,32 @@ def _groups(keys: list[tuple]) -> list[list[int]]:
     return groups
 
 
+#: The per-episode columns of a batch result that make a record (scores may lack some).
+_COLUMNS = ("performance", "precision", "recall", "messages_per_step", "payload_bits_per_step",
+            "wire_bytes_per_step", "sent_fraction")
+
+
+def _columns(res: BatchResult) -> dict[str, list]:
+    """A batch result's record columns as lists of Python floats (one ``tolist`` per column
+    instead of one ``float()`` per value: the same numbers); absent scores are None."""
+    n = len(res.sent_fraction)
+    out = {}
+    for key in _COLUMNS:
+        values = res.scores.get(key) if key in ("performance", "precision", "recall") \
+            else getattr(res, key)
+        out[key] = ([None] * n if values is None
+                    else np.asarray(values, dtype=np.float64).tolist())
+    return out
+
+
 def _opt(scores: dict[str, np.ndarray], key: str, j: int) -> float | None:
     return float(scores[key][j]) if key in scores else None
 
 
 def _record(task: str, method: str, cond: Condition, label: str, e: int, seed: int, res,
             j: int) -> EpisodeRecord:
+    """Episode ``j`` of batch result ``res`` as a record, alone (the sweep turns each result
+    into columns once and uses :func:`_record_of`: the same values)."""
     s = res.scores
     return EpisodeRecord(
         task=task, method=method, impairment=cond.impairment, level=cond.level,
@@ -250,6 +283,18 @@ def _record(task: str, method: str, cond: Condition, label: str, e: int, seed: i
         payload_bits_per_step=float(res.payload_bits_per_step[j]),
         wire_bytes_per_step=float(res.wire_bytes_per_step[j]),
         sent_fraction=float(res.sent_fraction[j]))
+
+
+def _record_of(task: str, method: str, cond: Condition, label: str, e: int, seed: int,
+               col: dict[str, list], j: int) -> EpisodeRecord:
+    return EpisodeRecord(
+        task=task, method=method, impairment=cond.impairment, level=cond.level,
+        severity=cond.severity, condition=label, episode=e, seed=seed,
+        performance=col["performance"][j], precision=col["precision"][j],
+        recall=col["recall"][j], messages_per_step=col["messages_per_step"][j],
+        payload_bits_per_step=col["payload_bits_per_step"][j],
+        wire_bytes_per_step=col["wire_bytes_per_step"][j],
+        sent_fraction=col["sent_fraction"][j])
 
 
 def summarize_records(records: list[EpisodeRecord]) -> list[SummaryRecord]:
