@@ -180,3 +180,17 @@ def test_count_true_equals_count_nonzero(shape):
         got = count_true(m)
         np.testing.assert_array_equal(got, np.count_nonzero(m, axis=-1))
         assert got.dtype == np.int64
+
+
+def test_kept_detections_equal_fresh_ones(monkeypatch):
+    from agentcomm.tasks import perception
+
+    task = perception.Perception(n_steps=6)
+    seeds = np.array([4, 8, 4, 15])
+    kept = task.reset(seeds)["detections"]
+    assert not kept.flags.writeable
+    monkeypatch.setattr(perception, "SENSE_CACHE_ELEMENTS", 10)  # now made afresh
+    fresh = task.reset(seeds)["detections"]
+    assert fresh.flags.writeable
+    np.testing.assert_array_equal(kept, fresh)
+    assert fresh.sum() > 0

@@ -41,6 +41,30 @@ def _sensing_kept(seeds: tuple[int, ...], n_agents: int, n_steps: int, dim: int)
     return sense
 
 
+def _detections(sense: np.ndarray, objects: np.ndarray, view: np.ndarray, p_miss: float,
+                p_fa: float) -> np.ndarray:
+    """(S, N, T, D) float32 detections of a static scene from its sensing draws and the
+    objects (S, n_objects) of each distinct seed."""
+    occ = np.zeros((sense.shape[0], sense.shape[-1]), dtype=bool)
+    np.put_along_axis(occ, objects, True, axis=-1)
+    det = np.where(occ[:, None, None, :], sense >= p_miss, sense < p_fa)
+    return (det & view[None, :, None, :]).astype(np.float32)
+
+
+@functools.lru_cache(maxsize=4)
+def _detections_kept(seeds: tuple[int, ...], n_agents: int, n_steps: int, g: int,
+                     n_objects: int, p_miss: float, p_fa: float) -> np.ndarray:
+    """:func:`_detections` of these distinct seeds under these settings, read-only: a sweep
+    builds the same static scenes in every CP batch."""
+    task = Perception(n_agents, n_steps, g, n_objects, p_miss, p_fa)
+    u = np.array(seeds, dtype=np.int64)
+    sense = _sensing(u, n_agents, n_steps, g * g)
+    objects = permutation(g * g, u.astype(np.uint64), P_OBJECTS)[:, :n_objects]
+    det = _detections(sense, objects, task.view, p_miss, p_fa)
+    det.flags.writeable = False
+    return det
+
+
 def _sensing_draws(seeds: np.ndarray, n_agents: int, n_steps: int, dim: int) -> np.ndarray:
     return uniform(seeds.astype(np.uint64)[:, None, None, None], P_SENSE,
                    np.arange(n_agents, dtype=np.uint64)[None, :, None, None],
@@ -91,11 +115,15 @@ class Perception(Task):
         arrays = {"objects": objects, "sense": sense, "sense_index": inv.reshape(-1)}
         if self.object_speed == 0:
             # Static scene: every observation of the episode is known now; keep them per seed.
-            occ = np.zeros((len(uniq), self.dim), dtype=bool)
             first = np.unique(inv.reshape(-1), return_index=True)[1]
-            np.put_along_axis(occ, objects[first], True, axis=-1)
-            det = np.where(occ[:, None, None, :], sense >= self.p_miss, sense < self.p_fa)
-            arrays["detections"] = (det & self.view[None, :, None, :]).astype(np.float32)
+            # Kept with the draws they are made of (unless a subclass sees differently).
+            if sense.size <= SENSE_CACHE_ELEMENTS and type(self)._views is Perception._views:
+                arrays["detections"] = _detections_kept(
+                    tuple(uniq.tolist()), self.n_agents, self.n_steps, self.g, self.n_objects,
+                    self.p_miss, self.p_fa)
+            else:
+                arrays["detections"] = _detections(sense, objects[first], self.view,
+                                                   self.p_miss, self.p_fa)
             arrays["occupied"] = np.zeros((e, self.dim), dtype=bool)
             np.put_along_axis(arrays["occupied"], objects, True, axis=-1)
         return World(seeds, {
