@@ -194,3 +194,17 @@ def test_kept_detections_equal_fresh_ones(monkeypatch):
     assert fresh.flags.writeable
     np.testing.assert_array_equal(kept, fresh)
     assert fresh.sum() > 0
+
+
+def test_keeping_freed_memory_is_idempotent_and_changes_no_result():
+    from agentcomm.bench.memory import keep_freed_memory
+    from agentcomm.bench.runner import run_batch
+    from agentcomm.methods import make_method
+
+    task, method = make_task("cp"), make_method("full")
+    settings, seeds = [ChannelSettings(loss=0.2)] * 6, np.arange(6)
+    before = run_batch(task, method, settings, seeds).scores["performance"]
+    first = keep_freed_memory()
+    assert keep_freed_memory() == first  # once per process; False off glibc
+    np.testing.assert_array_equal(run_batch(task, method, settings, seeds)
+                                  .scores["performance"], before)

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agentcomm.bench.conditions import BenchSettings, Condition
+from agentcomm.bench.memory import keep_freed_memory
 from agentcomm.bench.runner import BatchResult, run_batch
 from agentcomm.methods import make_method
 from agentcomm.metrics import npd, summarize
@@ -111,6 +112,7 @@ class BatchJob:
 
 
 def run_job(job: BatchJob) -> BatchResult:
+    keep_freed_memory()  # a cluster worker runs batch after batch, as a local sweep does
     task = make_task(job.task, n_agents=job.n_agents, **job.task_params)
     method = make_method(job.method, **job.method_params)
     return run_batch(task, method, job.channels, job.seeds, policy=make_policy(job.policy))
@@ -143,6 +145,7 @@ def run_bench(settings: BenchSettings, progress: ProgressFn | None = None,
     channels and seeds, so the results are the same.
     """
     started = time.perf_counter()
+    keep_freed_memory()  # (bench/memory.py: a step's arrays reuse freed blocks, no faults)
     conditions = settings.conditions()
     labels = [c.label for c in conditions]
     seeds = settings.seeds()
