@@ -13,6 +13,7 @@ before issue 14's speed work) and once with this tree's, each in a fresh child p
 alternating, and the fastest CPU time of each is compared.  Each child also hashes all 29 700
 result rows: the two digests must be equal (a speed-up changes no result).
 
+``--phases`` adds the CPU time of each call of a step (task, method, channel) in both trees.
 ``--breakdown`` instead times this tree alone, split per task, dimension and method (a batch's
 time is shared among the dimensions of its episodes in proportion to their number).  Not a
 test: nothing is asserted but the equality of the digests.
@@ -45,11 +46,13 @@ def _settings(episodes: int):
                          episodes=episodes)
 
 
-def child(episodes: int) -> None:
-    """One sweep in this process; prints one JSON line (CPU, wall, digest of every row)."""
+def child(episodes: int, phases: bool = False) -> None:
+    """One sweep in this process; prints one JSON line (CPU, wall, digest of every row, and
+    with ``phases`` the CPU time per call of a step)."""
     import agentcomm
     from agentcomm.bench.sweep import run_bench
 
+    acc = _time_phases() if phases else {}
     settings = _settings(episodes)
     w0, c0 = time.perf_counter(), time.process_time()
     res = run_bench(settings)
@@ -59,12 +62,54 @@ def child(episodes: int) -> None:
         h.update(repr(astuple(r)).encode())
     print(json.dumps({"cpu": cpu, "wall": wall, "digest": h.hexdigest(),
                       "rows": len(res.episodes), "unique": res.unique_episodes,
-                      "batches": res.batches, "where": str(Path(agentcomm.__file__).parent)}))
+                      "batches": res.batches, "where": str(Path(agentcomm.__file__).parent),
+                      "phases": dict(acc)}))
 
 
-def _run_child(path: Path, episodes: int) -> dict:
+#: The phases of a step timed by ``--phases`` (runner.run_batch's loop), by class attribute.
+PHASES = {"task": ("reset", "observe", "sources", "compose", "act", "advance"),
+          "method": ("encode", "decode"), "channel": ("__init__", "transmit", "deliver",
+                                                      "inbox")}
+
+
+def _time_phases() -> dict[str, float]:
+    """Wrap the task, method and channel calls of a step with CPU timers (in this child
+    process only); returns the dict the timers add to, keyed "kind.call"."""
+    import functools
+
+    from agentcomm.channel.core import Channel
+    from agentcomm.methods import METHODS
+    from agentcomm.tasks import TASKS
+
+    acc: dict[str, float] = defaultdict(float)
+    classes = {"task": list(TASKS.values()), "method": list(METHODS.values()),
+               "channel": [Channel]}
+    for kind, names in PHASES.items():
+        for cls in classes[kind]:
+            for name in names:
+                # Wrap each definition once, where it is defined (subclasses inherit it).
+                owner = next((c for c in cls.__mro__ if name in vars(c)), None)
+                fn = vars(owner).get(name) if owner is not None else None
+                if fn is None or getattr(fn, "_timed", False):
+                    continue
+
+                def timed(*a, _fn=fn, _key=f"{kind}.{name}", **kw):
+                    t0 = time.process_time()
+                    try:
+                        return _fn(*a, **kw)
+                    finally:
+                        acc[_key] += time.process_time() - t0
+
+                timed = functools.wraps(fn)(timed)
+                timed._timed = True
+                setattr(owner, name, timed)
+    return acc
+
+
+def _run_child(path: Path, episodes: int, phases: bool = False) -> dict:
     env = {**os.environ, "PYTHONPATH": str(path)}
-    out = subprocess.run([sys.executable, __file__, "--child", "--episodes", str(episodes)],
+    out = subprocess.run([sys.executable, __file__, "--child", "--episodes", str(episodes)]
+                         + (["--phases"] if phases else []),
                          env=env, capture_output=True, text=True, timeout=1800, check=False)
     if out.returncode:
         raise SystemExit(f"sweep child for {path} failed:\n{out.stderr[-2000:]}")
@@ -75,6 +120,7 @@ def _run_child(path: Path, episodes: int) -> dict:
 
 
 def compare(args: argparse.Namespace) -> None:
+    """Baseline and this tree alternating in fresh processes (see the module docstring)."""
     with tempfile.TemporaryDirectory(prefix="sweep-baseline-") as tmp:
         archive = subprocess.run(["git", "-C", str(ROOT), "archive", args.baseline, "agentcomm"],
                                  capture_output=True, check=False)
@@ -86,7 +132,7 @@ def compare(args: argparse.Namespace) -> None:
         runs: dict[str, list[dict]] = {k: [] for k in paths}
         for i in range(args.repeat):
             for name, path in paths.items():
-                r = _run_child(path, args.episodes)
+                r = _run_child(path, args.episodes, args.phases)
                 runs[name].append(r)
                 print(f"round {i + 1}: {name:<9} {r['cpu']:6.2f} s CPU  {r['wall']:6.2f} s wall",
                       flush=True)
@@ -102,6 +148,17 @@ def compare(args: argparse.Namespace) -> None:
     print(f"this tree:      {new['cpu']:6.2f} s CPU ({new['wall']:.2f} s wall), "
           f"{new['rows'] / new['cpu']:,.0f} episodes per CPU second")
     print(f"speed-up: {base['cpu'] / new['cpu']:.2f}x (CPU time ratio, same run)")
+    if args.phases:  # timers cost a little: compare the shares, and the rows of one run
+        print("\nCPU s per call of a step (fastest round of each; the timers cost some too):")
+        keys = sorted(set(base["phases"]) | set(new["phases"]),
+                      key=lambda k: -base["phases"].get(k, 0.0))
+        print(f"  {'call':<22} {'baseline':>9} {'this tree':>9}")
+        for k in keys:
+            print(f"  {k:<22} {base['phases'].get(k, 0.0):9.2f} {new['phases'].get(k, 0.0):9.2f}")
+        for label, r in (("baseline", base), ("this tree", new)):
+            rest = r["cpu"] - sum(r["phases"].values())
+            print(f"  outside these calls ({label}): {rest:.2f} s (runner loop, planning, "
+                  "records)")
     same = {r["digest"] for rs in runs.values() for r in rs}
     print(f"results identical to the baseline: {'yes' if len(same) == 1 else 'NO'} "
           f"(sha256 of all rows {new['digest'][:16]})")
@@ -159,10 +216,12 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=2, help="rounds of baseline + this tree")
     ap.add_argument("--baseline", default=BASELINE, help=f"git revision ({BASELINE})")
     ap.add_argument("--breakdown", action="store_true", help="time this tree alone, per part")
+    ap.add_argument("--phases", action="store_true",
+                    help="also time each call of a step (task, method, channel) in both trees")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
-        child(args.episodes)
+        child(args.episodes, args.phases)
     elif args.breakdown:
         breakdown(args)
     else:
