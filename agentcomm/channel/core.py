@@ -46,9 +46,22 @@ class ChannelParams:
 
     @staticmethod
     def from_settings(settings: Sequence[ChannelSettings]) -> ChannelParams:
-        def arr(values, dtype):
-            return np.array(list(values), dtype=dtype)
+        # A batch holds few distinct settings objects, each for many seeds: read each once
+        # (by identity) and spread the values back.
+        slot: dict[int, int] = {}
+        distinct: list[ChannelSettings] = []
+        where = []
+        for s in settings:
+            k = slot.setdefault(id(s), len(slot))
+            if k == len(distinct):
+                distinct.append(s)
+            where.append(k)
+        index = np.array(where, dtype=np.intp)
 
+        def arr(values, dtype):
+            return np.array(list(values), dtype=dtype)[index]
+
+        settings = distinct
         inf = float("inf")
         return ChannelParams(
             latency_steps=arr((s.latency_steps for s in settings), np.int64),
