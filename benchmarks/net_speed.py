@@ -5,11 +5,17 @@ second, one episode at a time and with ``--concurrency``; and what the published
     .venv/bin/python benchmarks/net_speed.py                      # nav and cp, concurrency 1, 16
     .venv/bin/python benchmarks/net_speed.py --task nav --episodes 40 --concurrency 1 8 32
     .venv/bin/python benchmarks/net_speed.py --profile /tmp/prof  # cProfile dump per role
+    .venv/bin/python benchmarks/net_speed.py --published --concurrency 64  # the whole sweep
 
 Wall time is the environment's own measure of its episode loop (process start-up and the
 wait for liveliness are excluded and printed separately); CPU is the user+sys time of every
 role process (they are children of this process), start-up included.  Results are checked
 against the in-process benchmark for every run.
+
+``--published`` runs the published sweep itself (29 700 episodes, every task, method and
+dimension, ``up --task all --method all --sweep all --episodes 30 --no-record``) at the largest
+``--concurrency``, checks every row and summary row against ``agentcomm bench``, and prints the
+wall time, the CPU time of each role (sampled from /proc) and how many cores they kept busy.
 """
 
 from __future__ import annotations
@@ -18,7 +24,9 @@ import argparse
 import os
 import resource
 import sys
+import threading
 import time
+from dataclasses import asdict
 
 from agentcomm.bench.conditions import ALL_DIMENSIONS, ALL_METHODS, ALL_TASKS, BenchSettings
 from agentcomm.bench.sweep import run_bench
@@ -61,6 +69,65 @@ def one(task: str, method: str, channel: ChannelSettings, episodes: int,
             "cpu_ms_per_step": 1000.0 * cpu / steps, "equal_in_process": same}
 
 
+def _children_roles(stop: threading.Event, cpu: dict[tuple[int, str], float]) -> None:
+    """Until ``stop``: the CPU seconds of every child process of this one, by (pid, role)."""
+    me, tick = os.getpid(), os.sysconf("SC_CLK_TCK")
+    while not stop.wait(0.5):
+        for d in os.listdir("/proc"):
+            if not d.isdigit():
+                continue
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+                if int(fields[1]) != me:
+                    continue
+                with open(f"/proc/{d}/cmdline", "rb") as f:
+                    argv = f.read().split(b"\0")
+            except OSError:  # gone meanwhile
+                continue
+            role = argv[argv.index(b"-m") + 1].decode() if b"-m" in argv else "other"
+            if b"--id" in argv and role == "agents":
+                role += argv[argv.index(b"--id") + 1].decode()
+            key = (int(d), role)
+            cpu[key] = max(cpu.get(key, 0.0), (int(fields[11]) + int(fields[12])) / tick)
+
+
+def published(concurrency: int) -> None:
+    """The whole published sweep through the processes, against the in-process bench."""
+    settings = BenchSettings(tasks=ALL_TASKS, methods=ALL_METHODS, sweep=ALL_DIMENSIONS,
+                             episodes=30)
+    load0 = os.getloadavg()[0]
+    stop, cpu = threading.Event(), {}
+    sampler = threading.Thread(target=_children_roles, args=(stop, cpu), daemon=True)
+    sampler.start()
+    cpu0, own0, t0 = children_cpu(), time.process_time(), time.perf_counter()
+    out = run_up(UpOptions(settings=settings, run=new_run_id(), concurrency=concurrency))
+    wall = time.perf_counter() - t0
+    own = time.process_time() - own0  # up's supervisor and router run in this process
+    total = children_cpu() - cpu0 + own
+    stop.set()
+    sampler.join()
+    if out.code != 0:
+        raise SystemExit(f"up failed: {out.message}")
+    ref = run_bench(settings)
+    rows = [asdict(r) for r in out.results.episodes]
+    same = rows == [asdict(r) for r in ref.episodes]
+    same_summary = ([asdict(r) for r in out.results.summary]
+                    == [asdict(r) for r in ref.summary])
+    by_role: dict[str, float] = {"up (this process)": own}
+    for (_, role), c in cpu.items():
+        by_role[role] = by_role.get(role, 0.0) + c
+    print(f"published sweep through the processes: {len(rows)} episodes, concurrency "
+          f"{concurrency}: {wall:.0f} s wall ({wall / 60:.1f} min; goal 10 min, issue 11), "
+          f"loop {out.results.seconds:.0f} s, {total:.0f} CPU s over all roles, "
+          f"{total / wall:.2f} cores busy on average; load average {load0:.1f} before, "
+          f"{os.getloadavg()[0]:.1f} after")
+    print("CPU s per role (sampled): " + ", ".join(
+        f"{role} {c:.0f}" for role, c in sorted(by_role.items())))
+    print(f"every episode row equal to agentcomm bench: {same}; every summary row: "
+          f"{same_summary}")
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--task", nargs="+", default=["nav", "cp"])
@@ -72,7 +139,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--marginal", type=int, default=0, metavar="N",
                     help="also run each task at the largest concurrency with N and 4N episodes "
                          "and report the marginal CPU per episode-step (start-up excluded)")
+    ap.add_argument("--published", action="store_true",
+                    help="run the whole published sweep through the processes (at the largest "
+                         "--concurrency) and compare it with agentcomm bench")
     args = ap.parse_args(argv)
+    if args.published:
+        published(max(args.concurrency))
+        return
     if args.profile:
         os.makedirs(args.profile, exist_ok=True)
         os.environ["AGENTCOMM_PROFILE"] = os.path.abspath(args.profile)

@@ -513,12 +513,15 @@ class ProxyEpisode:
         """The DATA message handing ``content`` of a copy on link ``li`` to its receiver (the
         link's next sequence number)."""
         s, r, _ = self.topo.links[li]
-        msg = encode_data(sender=s, receiver=r, stamp=send_step % _U16,
-                          seq=int(self.rx_seq[li]) % _U16, copy=copy, episode=self.spec.episode,
-                          values=content, encoding=encoding_of(int(self.bits[li, send_step,
-                                                                             copy])))
+        bits = int(self.bits[li, send_step, copy])
+        seq = int(self.rx_seq[li])
         self.rx_seq[li] += 1
-        return msg
+        if bits == 32 and content.dtype == np.float32 and content.ndim == 1:
+            # The realtime proxy's releases: one struct pack, the same bytes (issue 11).
+            return data_f32(s, r, send_step, seq, copy, self.spec.episode, content)
+        return encode_data(sender=s, receiver=r, stamp=send_step % _U16, seq=seq % _U16,
+                           copy=copy, episode=self.spec.episode, values=content,
+                           encoding=encoding_of(bits))
 
     def outgoing(self) -> Outgoing:
         m, c, d = self.topo.n_messages, self.copies, self.dim
