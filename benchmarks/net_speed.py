@@ -85,7 +85,9 @@ def _children_roles(stop: threading.Event, cpu: dict[tuple[int, str], float]) ->
                     argv = f.read().split(b"\0")
             except OSError:  # gone meanwhile
                 continue
-            role = argv[argv.index(b"-m") + 1].decode() if b"-m" in argv else "other"
+            if b"-m" not in argv:  # not a role (yet): forked, not exec'd
+                continue
+            role = argv[argv.index(b"-m") + 1].decode()
             if b"--id" in argv and role == "agents":
                 role += argv[argv.index(b"--id") + 1].decode()
             key = (int(d), role)
