@@ -19,3 +19,24 @@ import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "support"))
+
+import tempfile  # noqa: E402
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _temporary_files_under_pytest(tmp_path_factory: pytest.TempPathFactory):
+    """The suite's temporary files (and its role processes', through ``TMPDIR``) go under
+    pytest's own temporary tree, which pytest prunes to the last few sessions.  Tests that
+    make `up` fail on purpose leave what a user would want left: the run's kept role logs
+    (``agentcomm-<run>-*``, named in the error message); in /tmp they would pile up."""
+    d = str(tmp_path_factory.mktemp("tmp"))
+    before_env, before_dir = os.environ.get("TMPDIR"), tempfile.tempdir
+    os.environ["TMPDIR"], tempfile.tempdir = d, d
+    yield
+    tempfile.tempdir = before_dir
+    if before_env is None:
+        os.environ.pop("TMPDIR", None)
+    else:
+        os.environ["TMPDIR"] = before_env
