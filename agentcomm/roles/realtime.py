@@ -29,30 +29,6 @@ class LoopTimers:
         return self.loop.call_at(when, fn, *args)
 
 
-#: How long before a release is due the proxy's loop wakes, to wait out the rest on the
-#: clock.  A blocking wake-up on this 2-core VM comes 0.05-0.3 ms after its timer (the guest
-#: programs a timer, then is scheduled); that lateness was most of the proxy's own delay
-#: error at p50 (issue 11).
-RELEASE_LEAD_S = 0.00025
-
-
-class ReleaseTimers(LoopTimers):
-    """:class:`LoopTimers` whose timers wake :data:`RELEASE_LEAD_S` early and then wait on the
-    clock for their time: a release is neither early nor a wake-up late.  The wait holds
-    the loop for at most the lead, once per due time (a step's copies share one), so it
-    costs under 1 % of a core at 40 ms steps; the virtual clock of the tests needs none of
-    this (its timers fire exactly at their time)."""
-
-    def call_at(self, when: float, fn: Callable[..., Any], *args: Any) -> asyncio.TimerHandle:
-        return self.loop.call_at(when - RELEASE_LEAD_S, self._at, when, fn, args)
-
-    def _at(self, when: float, fn: Callable[..., Any], args: tuple) -> None:
-        clock = self.loop.time
-        while clock() < when:  # at most the lead: shorter than any sleep could be held to
-            pass
-        fn(*args)
-
-
 def proxy_episode(spec: EpisodeSpec, proxy: Any) -> RealtimeChannel:
     """The realtime channel of one episode inside the proxy process: copies out on
     ``rx/<receiver>`` (and to the recorder, with each release as a one-link delivery), the
@@ -78,7 +54,7 @@ def proxy_episode(spec: EpisodeSpec, proxy: Any) -> RealtimeChannel:
     counts = getattr(type(proxy.observer), "on_deliver", None) is not NullObserver.on_deliver
     # Copies are held from when their senders put them (the samples' timestamps,
     # transport/bridge.py), and a group of releases goes out at once, not a loop turn later.
-    episode = RealtimeChannel(spec, ReleaseTimers(proxy.rt.loop), send, on_transmit, on_finish,
+    episode = RealtimeChannel(spec, LoopTimers(proxy.rt.loop), send, on_transmit, on_finish,
                               on_deliver if counts else None, proxy.rt.queue_depth,
                               proxy.rt.sent_at, proxy.rt.flush)
     return episode
@@ -89,5 +65,4 @@ def receiver(spec: EpisodeSpec, agent: int, loop: asyncio.AbstractEventLoop,
     return RealtimeReceiver(spec, agent, LoopTimers(loop), publish)
 
 
-__all__ = ["DEADLINE", "RELEASE_LEAD_S", "LoopTimers", "ReleaseTimers", "proxy_episode",
-           "receiver"]
+__all__ = ["DEADLINE", "LoopTimers", "proxy_episode", "receiver"]
