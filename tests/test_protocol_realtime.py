@@ -94,13 +94,9 @@ def _held_at_deadline(t: int, inbox: dict[int, dict[int, tuple]], link_of: dict,
     inbox.clear()
 
 
-def _realtime(spec: EpisodeSpec, sent: list[list[bytes]],
-              flush: Callable[[], None] | None = None,
-              sends: list[int] | None = None) -> tuple[dict, RealtimeChannel]:
+def _realtime(spec: EpisodeSpec, sent: list[list[bytes]]) -> tuple[dict, RealtimeChannel]:
     """The same copies through the realtime schedule in virtual time; per receiver, what it
-    holds at each step's deadline (the newest stamp per sender, as RealtimeReceiver keeps).
-    ``flush`` is the proxy's (called once a group of releases is out); ``sends`` gets the
-    receiver of every message sent."""
+    holds at each step's deadline (the newest stamp per sender, as RealtimeReceiver keeps)."""
     clock = VirtualClock()
     step_s = STEP_MS / 1000.0
     finished = []
@@ -109,8 +105,6 @@ def _realtime(spec: EpisodeSpec, sent: list[list[bytes]],
     def send(receiver: int, msg: bytes) -> None:
         dm = decode_data(msg)
         h = dm.header
-        if sends is not None:
-            sends.append(receiver)
         old = inbox.setdefault(receiver, {}).get(h.sender)
         # As RealtimeReceiver: the newest stamp, then the lowest copy index (stamps stay far
         # below the 16-bit wrap here).
@@ -118,7 +112,7 @@ def _realtime(spec: EpisodeSpec, sent: list[list[bytes]],
             inbox[receiver][h.sender] = (h.stamp, h.copy, dm.values.tolist())
 
     ch = RealtimeChannel(spec, clock, send, lambda t, tx, topo: None,
-                         lambda: finished.append(clock.now()), flush=flush)
+                         lambda: finished.append(clock.now()))
     link_of = {(int(s), int(r)): li for li, (s, r, _) in enumerate(ch.topo.links)}
     got = {}
 
@@ -163,36 +157,6 @@ def test_realtime_hands_what_lockstep_hands(name: str, task: str, method: str) -
         fidelity = load.pop("fidelity")  # the proxy's timing (issue 11): on time here
         assert load == ProxyEpisodeLoad.of(spec, sent)
         assert fidelity["late_copies"] == 0 and fidelity["max_lateness_ms"] <= 1e-6
-
-
-@pytest.mark.parametrize("name", ["latency+async+loss", "jitter+loss", "duplicates+reorder"])
-def test_a_group_of_releases_goes_out_receiver_by_receiver_as_in_lockstep(name: str) -> None:
-    """With the proxy's flush, the copies due at one time go out one receiver at a time, each
-    receiver's put (the flush) as soon as its copies are made, so the first receiver does not
-    wait for every other's (issue 11); the order changes nothing any receiver holds."""
-    spec = _spec("cp", "resilient", SETTINGS[name], 5)
-    rng = np.random.default_rng(5)
-    ref = ProxyEpisode(spec)
-    sent = [_copies(ref, t, rng) for t in range(ref.n_steps)]
-    sends: list[int] = []
-    windows: list[list[int]] = []
-    seen = [0]
-
-    def flush() -> None:  # the receivers sent to since the last flush
-        windows.append(sends[seen[0]:])
-        seen[0] = len(sends)
-
-    got, _ = _realtime(spec, sent, flush, sends)
-    want = _lockstep(spec, sent)
-    assert want and got.keys() == want.keys()
-    for key in want:
-        assert got[key][:2] == want[key][:2], key
-        assert np.array_equal(np.float32(got[key][2]), np.float32(want[key][2])), key
-    windows = [w for w in windows if w]
-    assert len({w[0] for w in windows}) == 4 and sum(map(len, windows)) == len(sends)
-    # (CP's four agents each receive from three senders at the same due time: before, one
-    # flush put all four receivers' copies.)
-    assert all(len(set(w)) == 1 for w in windows), "one receiver per put"
 
 
 class ProxyEpisodeLoad:

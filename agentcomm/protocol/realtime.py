@@ -206,23 +206,10 @@ class RealtimeChannel:
         group.append(release)
 
     def _release_due(self, when: float) -> None:
-        group = self.due.pop(when, ())
-        if self.flush is None or len(group) < 2:
-            for release in group:
-                self._release(*release)
-            if self.flush is not None:
-                self.flush()
-            return
-        # One receiver's copies at a time, each receiver's frame put as soon as its copies
-        # are made: the first receiver's copies no longer wait for every other receiver's
-        # (issue 11, the delay's p50).  The channel's state is per link, and a link has one
-        # receiver, so the stable order changes no outcome.
-        links = self.topo.links
-        group = sorted(group, key=lambda r: int(links[r[0]][1]))
-        for i, release in enumerate(group):
+        for release in self.due.pop(when, ()):
             self._release(*release)
-            if i + 1 == len(group) or links[group[i + 1][0]][1] != links[release[0]][1]:
-                self.flush()
+        if self.flush is not None:
+            self.flush()
 
     def _release(self, li: int, send_step: int, c: int, values: np.ndarray, due: float,
                  lands: int) -> None:
