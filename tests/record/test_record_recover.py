@@ -306,6 +306,9 @@ def test_sigkill_of_the_proxy_mid_run_recovers(tmp_path):
     assert done, "no finished episode in the recovered chunks"
     res = CliRunner().invoke(app, ["replay", str(res.output), "--json"])
     doc = json.loads(res.stdout)
-    checked = [e for e in doc["episodes"] if e["match"] is not None]
+    # The finished episodes (their scores recorded) must replay exactly.  The episode the
+    # kill cut short is not judged here: the recovered chunks hold a prefix of it that may end
+    # inside a step (which chunk the kill fell after is a race).
+    checked = [e for e in doc["episodes"] if e["episode"] in done]
     bad = [(e["episode"], e["recorded"], e["replayed"]) for e in checked if not e["match"]]
     assert checked and not bad, bad
