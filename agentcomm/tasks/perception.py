@@ -51,16 +51,30 @@ def _detections(sense: np.ndarray, objects: np.ndarray, view: np.ndarray, p_miss
     return (det & view[None, :, None, :]).astype(np.float32)
 
 
+def _objects(seeds: np.ndarray, dim: int, n_objects: int) -> np.ndarray:
+    """(S, n_objects) cells of the objects of each seed: the first cells of a seeded
+    permutation.  The one place the scene is drawn: :meth:`Perception.reset` and the kept
+    detections must agree on it."""
+    return permutation(dim, seeds.astype(np.uint64), P_OBJECTS)[:, :n_objects]
+
+
+def quadrant_views(n_agents: int, g: int) -> np.ndarray:
+    """(N, g*g) bool field of view: agent k sees quadrant k mod 4 (row-major quadrants)."""
+    h = g // 2
+    rows, cols = np.divmod(np.arange(g * g), g)
+    quadrant = (rows >= h) * 2 + (cols >= h)
+    return quadrant[None, :] == (np.arange(n_agents) % 4)[:, None]
+
+
 @functools.lru_cache(maxsize=4)
 def _detections_kept(seeds: tuple[int, ...], n_agents: int, n_steps: int, g: int,
                      n_objects: int, p_miss: float, p_fa: float) -> np.ndarray:
     """:func:`_detections` of these distinct seeds under these settings, read-only: a sweep
     builds the same static scenes in every CP batch."""
-    task = Perception(n_agents, n_steps, g, n_objects, p_miss, p_fa)
     u = np.array(seeds, dtype=np.int64)
     sense = _sensing(u, n_agents, n_steps, g * g)
-    objects = permutation(g * g, u.astype(np.uint64), P_OBJECTS)[:, :n_objects]
-    det = _detections(sense, objects, task.view, p_miss, p_fa)
+    det = _detections(sense, _objects(u, g * g, n_objects), quadrant_views(n_agents, g),
+                      p_miss, p_fa)
     det.flags.writeable = False
     return det
 
@@ -97,16 +111,13 @@ class Perception(Task):
         self.view = self._views()
 
     def _views(self) -> np.ndarray:
-        """(N, D) bool field of view: agent k sees quadrant k mod 4 (row-major quadrants)."""
-        h = self.g // 2
-        rows, cols = np.divmod(np.arange(self.dim), self.g)
-        quadrant = (rows >= h) * 2 + (cols >= h)
-        return quadrant[None, :] == (np.arange(self.n_agents) % 4)[:, None]
+        """(N, D) bool field of view (:func:`quadrant_views`; a subclass may see otherwise,
+        and then its detections are not taken from the kept ones)."""
+        return quadrant_views(self.n_agents, self.g)
 
     def reset(self, seeds: np.ndarray) -> World:
         seeds = np.asarray(seeds, dtype=np.int64)
-        objects = per_seed(lambda u: permutation(self.dim, u.astype(np.uint64), P_OBJECTS),
-                           seeds)[:, : self.n_objects]
+        objects = per_seed(lambda u: _objects(u, self.dim, self.n_objects), seeds)
         e = len(seeds)
         # Sensing draws depend only on (seed, agent, step, cell): draw them once per distinct
         # seed (a sweep repeats the same 30 seeds at every severity) and index.
