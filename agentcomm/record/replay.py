@@ -210,10 +210,13 @@ def replay(rec: Recording, method: str | None = None, params: dict[str, Any] | N
         res = run_group(g, rec, trace=trace)
         for i, eid in enumerate(g.episodes):
             ep: Episode = rec.episodes[eid]
+            # The proxy's end record (the load) and the result (the scores) are separate
+            # records: a run killed between them leaves an end without scores, which is a
+            # result not recorded (nothing to compare), not a result that differs.
             recorded = None
-            if ep.end is not None:
-                recorded = {k: float(v) for k, v in ep.end.get("scores", {}).items()
-                            if isinstance(v, (int, float))}
+            if ep.end is not None and ep.end.get("scores"):
+                recorded = {k: float(v) for k, v in ep.end["scores"].items()
+                            if isinstance(v, (int, float))} or None
             outcomes.append(Outcome(
                 eid, g.seeds[i], g.settings[i].label(), g.method.name, g.recorded_method,
                 recorded, {k: float(v[i]) for k, v in res.scores.items()}))

@@ -371,3 +371,35 @@ def test_an_episode_cut_off_is_compared_kind_by_kind_up_to_where_each_ends(tmp_p
     checks = {c.episode: c for c in verify(loaded).checks}
     assert checks[0].ok and checks[0].compared["decisions"] > 0, checks[0].first()
     assert checks[1].ok and checks[1].scores_match
+
+
+def test_an_episode_whose_result_was_not_recorded_is_not_a_mismatch(tmp_path) -> None:
+    """A run killed after the proxy wrote an episode's end (its load) but before the result
+    (its scores) came: replay has nothing to compare that episode with (match None), and the
+    other episodes are still compared."""
+    from agentcomm.record.trace import record_in_process
+    from agentcomm.record.writer import Recorder
+
+    class NoResult(Recorder):
+        """Episode 0's end as the proxy writes it (its load; the scores would follow in the
+        environment's result, which never comes)."""
+
+        def on_episode_end(self, episode, data=None, load=None):
+            if episode:
+                super().on_episode_end(episode, data, load)
+            else:
+                super().on_episode_end(episode, load if load is not None else {})
+
+        def on_result(self, episode, *a, **k):
+            if episode:
+                super().on_result(episode, *a, **k)
+
+    path = tmp_path / "cut.mcap"
+    with NoResult(path, run={"mode": "in-process"}) as rec:
+        record_in_process(make_task("nav"), make_method("full"), [C(loss=0.4)] * 2, [42, 43],
+                          path, recorder=rec)
+    loaded = Recording.load(path)
+    assert loaded.episodes[0].end is not None and not loaded.episodes[0].end.get("scores")
+    result = replay(loaded)
+    assert [(o.episode, o.match) for o in result.outcomes] == [(0, None), (1, True)]
+    assert not result.mismatches
