@@ -6,6 +6,7 @@ second, one episode at a time and with ``--concurrency``; and what the published
     .venv/bin/python benchmarks/net_speed.py --task nav --episodes 40 --concurrency 1 8 32
     .venv/bin/python benchmarks/net_speed.py --profile /tmp/prof  # cProfile dump per role
     .venv/bin/python benchmarks/net_speed.py --published --concurrency 64  # the whole sweep
+    .venv/bin/python benchmarks/net_speed.py --published --concurrency 64 --shards 2
 
 Wall time is the environment's own measure of its episode loop (process start-up and the
 wait for liveliness are excluded and printed separately); CPU is the user+sys time of every
@@ -16,6 +17,8 @@ against the in-process benchmark for every run.
 dimension, ``up --task all --method all --sweep all --episodes 30 --no-record``) at the largest
 ``--concurrency``, checks every row and summary row against ``agentcomm bench``, and prints the
 wall time, the CPU time of each role (sampled from /proc) and how many cores they kept busy.
+``--shards K`` runs it as ``up --shards K`` does (K pipelines, each every K-th episode);
+``--dims`` limits it to some dimensions, for a quicker comparison of settings.
 """
 
 from __future__ import annotations
@@ -94,16 +97,17 @@ def _children_roles(stop: threading.Event, cpu: dict[tuple[int, str], float]) ->
             cpu[key] = max(cpu.get(key, 0.0), (int(fields[11]) + int(fields[12])) / tick)
 
 
-def published(concurrency: int) -> None:
+def published(concurrency: int, shards: int = 1,
+              dims: tuple[str, ...] = ALL_DIMENSIONS) -> None:
     """The whole published sweep through the processes, against the in-process bench."""
-    settings = BenchSettings(tasks=ALL_TASKS, methods=ALL_METHODS, sweep=ALL_DIMENSIONS,
-                             episodes=30)
+    settings = BenchSettings(tasks=ALL_TASKS, methods=ALL_METHODS, sweep=dims, episodes=30)
     load0 = os.getloadavg()[0]
     stop, cpu = threading.Event(), {}
     sampler = threading.Thread(target=_children_roles, args=(stop, cpu), daemon=True)
     sampler.start()
     cpu0, own0, t0 = children_cpu(), time.process_time(), time.perf_counter()
-    out = run_up(UpOptions(settings=settings, run=new_run_id(), concurrency=concurrency))
+    out = run_up(UpOptions(settings=settings, run=new_run_id(), concurrency=concurrency,
+                           shards=shards))
     wall = time.perf_counter() - t0
     own = time.process_time() - own0  # up's supervisor and router run in this process
     total = children_cpu() - cpu0 + own
@@ -119,8 +123,10 @@ def published(concurrency: int) -> None:
     by_role: dict[str, float] = {"up (this process)": own}
     for (_, role), c in cpu.items():
         by_role[role] = by_role.get(role, 0.0) + c
-    print(f"published sweep through the processes: {len(rows)} episodes, concurrency "
-          f"{concurrency}: {wall:.0f} s wall ({wall / 60:.1f} min; goal 10 min, issue 11), "
+    part = "" if dims == ALL_DIMENSIONS else f" ({', '.join(dims)} only)"
+    print(f"published sweep{part} through the processes: {len(rows)} episodes, concurrency "
+          f"{concurrency}, {shards} pipeline(s): {wall:.0f} s wall ({wall / 60:.1f} min; goal "
+          "10 min, issue 11), "
           f"loop {out.results.seconds:.0f} s, {total:.0f} CPU s over all roles, "
           f"{total / wall:.2f} cores busy on average; load average {load0:.1f} before, "
           f"{os.getloadavg()[0]:.1f} after")
@@ -144,9 +150,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--published", action="store_true",
                     help="run the whole published sweep through the processes (at the largest "
                          "--concurrency) and compare it with agentcomm bench")
+    ap.add_argument("--shards", type=int, default=1,
+                    help="--published: as up --shards K (K pipelines)")
+    ap.add_argument("--dims", nargs="+", default=list(ALL_DIMENSIONS), choices=ALL_DIMENSIONS,
+                    help="--published: only these dimensions")
     args = ap.parse_args(argv)
     if args.published:
-        published(max(args.concurrency))
+        published(max(args.concurrency), args.shards, tuple(args.dims))
         return
     if args.profile:
         os.makedirs(args.profile, exist_ok=True)

@@ -292,3 +292,22 @@ def test_ctl_set_names_a_bad_value_before_looking_for_the_run(tmp_path, monkeypa
     r = invoke(["ctl", "--run", "nobody", "set", "--burst", "0.5"])
     assert r.exit_code == 2, r.output
     assert "nobody" in one_error_line(r.stderr) and "out of range" not in r.stderr
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--shards", "0", "--no-record"], "--shards 0 must be between 1 and 16"),
+    (["--shards", "2"], "add --no-record, or drop --shards"),
+    (["--shards", "2", "--live"], "drop --live, or drop --shards"),
+    (["--shards", "2", "--no-record", "--connect", "tcp/127.0.0.1:7447"],
+     "drop --listen/--connect/--roles, or drop --shards"),
+    (["--shards", "2", "--no-record", "--roles", "env,proxy"],
+     "drop --listen/--connect/--roles, or drop --shards"),
+])
+def test_up_shards_it_cannot_run(args, message, tmp_path, monkeypatch):
+    """``up --shards K`` refuses what K pipelines cannot do, before any process starts (and
+    writes no recording: the working directory stays empty)."""
+    monkeypatch.chdir(tmp_path)
+    r = invoke(["up", "--task", "nav", "--episodes", "1", *args])
+    assert r.exit_code == 2, r.output
+    assert message in one_error_line(r.stderr)
+    assert list(tmp_path.iterdir()) == []

@@ -61,3 +61,28 @@ def test_a_cut_short_run_reports_only_the_rows_it_has():
     scores, load = run_episode_in_memory(p.spec)
     got = report(s, {1: record_of(p, scores, load)})
     assert [(r.condition, r.seed) for r in got] == [("clean", 43), ("loss=0.5", 43)]
+
+
+def test_shards_split_the_plan_round_robin_and_cover_it_once():
+    """``up --shards K``: every planned episode runs in exactly one pipeline, with its plan
+    id, and the pipelines get the same mix (a condition's seeds alternate between them)."""
+    import pytest
+
+    from agentcomm.protocol.plan import Shard
+    s = BenchSettings(tasks=("nav",), methods=("full", "no-comm"), sweep=("loss",),
+                      episodes=3, task_params={"nav": {"n_steps": 6}})
+    planned = plan_episodes(s)
+    parts = [Shard(i, 3).of(planned) for i in range(3)]
+    ids = sorted(p.spec.episode for part in parts for p in part)
+    assert ids == [p.spec.episode for p in planned]          # all, none twice
+    assert [p.spec.episode for p in parts[1]][:3] == [1, 4, 7]
+    assert max(map(len, parts)) - min(map(len, parts)) <= 1
+    # the rows of the merged records are the rows of one pipeline's
+    records = {}
+    for part in parts:
+        for p in part:
+            records[p.spec.episode] = record_of(p, *run_episode_in_memory(p.spec))
+    assert [asdict(r) for r in report(s, records)] == [asdict(r) for r in run_bench(s).episodes]
+    for bad in ((0, 0), (3, 3), (-1, 2)):
+        with pytest.raises(ValueError, match="need 0 <= index < count"):
+            Shard(*bad)

@@ -41,6 +41,12 @@ Concurrency = Annotated[int, typer.Option(
 Clock = Annotated[str, typer.Option(
     "--clock", help="lockstep (results equal bench) | realtime (steps of --step-ms)",
     rich_help_panel=opt.RUN_PANEL)]
+Shards = Annotated[int, typer.Option(
+    "--shards", help="run the plan as K independent pipelines (each its own roles and hub, "
+    "every K-th episode, --concurrency each) to fill more cores; results identical",
+    rich_help_panel=opt.RUN_PANEL)]
+#: At most this many pipelines: each is 3 + agents processes, and two already fill 2 cores.
+MAX_SHARDS = 16
 #: 16 episodes in flight (measured faster than 32 on 2 cores for the README's first command).
 CONCURRENCY = 16
 ZenohConfig = Annotated[str | None, typer.Option(
@@ -105,7 +111,7 @@ def _exit(code: int) -> None:
 @opt.flags(run=opt.UP_DEFAULTS, channel=True)
 def up(
     what: opt.RunFlags, channel: opt.ChannelFlags,
-    concurrency: Concurrency = CONCURRENCY, clock: Clock = "lockstep",
+    concurrency: Concurrency = CONCURRENCY, clock: Clock = "lockstep", shards: Shards = 1,
     run: Annotated[str | None, typer.Option(
         "--run", help="run id (default: a fresh random one)",
         rich_help_panel=opt.NETWORK_PANEL)] = None,
@@ -156,6 +162,11 @@ def up(
         fail(f"--concurrency {concurrency} must be at least 1")
     if timeout <= 0:
         fail(f"--timeout {timeout} must be positive")
+    if not 1 <= shards <= MAX_SHARDS:
+        fail(f"--shards {shards} must be between 1 and {MAX_SHARDS}")
+    if shards > 1 and (listen or connect or set(wanted) != set(ROLES)):
+        fail(f"--shards {shards} starts every role of each pipeline here, on its own loopback "
+             "hub: drop --listen/--connect/--roles, or drop --shards")
     _endpoints(listen, connect)  # a bad endpoint is a one-line error here, not in the run
     settings = settings_or_fail(what, channel, debug)
     _check_clock(clock, settings.channel)
@@ -170,6 +181,12 @@ def up(
         record = None
     elif record is None and "proxy" in wanted:
         record = f"runs/{run}.mcap"  # agentcomm.record.default_path
+    if shards > 1 and live:
+        fail(f"--live serves one proxy's recording, and --shards {shards} runs {shards} "
+             "proxies: drop --live, or drop --shards")
+    if shards > 1 and record is not None:
+        fail(f"--shards {shards} gives each pipeline its own proxy, and a run split over "
+             "several recordings is not supported: add --no-record, or drop --shards")
     if record is not None:
         try:
             check_output_file(record, "--record")
@@ -203,7 +220,8 @@ def up(
                      given=tuple(given), record=record, insecure=insecure,
                      master=None if master is None else master[0],
                      record_args=tuple(record_opts.to_args()),
-                     control_file=str(control_file(run)))  # agentcomm ctl (issue 13)
+                     control_file=str(control_file(run)),  # agentcomm ctl (issue 13)
+                     shards=shards)
     from agentcomm.protocol.plan import plan_episodes
     total = len(plan_episodes(settings))
     with progress_bar(total, "episodes", quiet=as_json) as bar:
@@ -240,7 +258,8 @@ def up(
     rows = "" if ran == len(results.episodes) else (
         f" for {len(results.episodes)} result rows (a method that sends nothing runs once for "
         "every condition)")
-    err.print(f"{ran} episodes through {len(outcome.processes)} processes{rows} "
+    pipes = "" if shards == 1 else f" ({shards} pipelines)"
+    err.print(f"{ran} episodes through {len(outcome.processes)} processes{pipes}{rows} "
               f"in {results.seconds:.2f} s (run {opts.run}); {timing_line(fidelity, clock)}")
     if record is not None and "proxy" in wanted:
         err.print(f"recorded {rec.recording_doc(record)['files_text']}")

@@ -83,6 +83,27 @@ def plan_episodes(settings: BenchSettings, *, clock: str = "lockstep",
     return _layout(settings, clock, truth)[0]
 
 
+@dataclass(frozen=True)
+class Shard:
+    """Which of a run's planned episodes one pipeline runs (``up --shards K``): episode ids
+    ``index``, ``index + count``, ...  Round robin, not contiguous blocks, because the
+    episodes of one condition are consecutive and cost alike, so every pipeline gets the
+    same mix of tasks, methods and levels and they finish together."""
+
+    index: int = 0
+    count: int = 1
+
+    def __post_init__(self) -> None:
+        if not (self.count >= 1 and 0 <= self.index < self.count):
+            raise ValueError(f"shard {self.index} of {self.count}: need 0 <= index < count")
+
+    def holds(self, episode: int) -> bool:
+        return episode % self.count == self.index
+
+    def of(self, planned: list[PlannedEpisode]) -> list[PlannedEpisode]:
+        return [p for p in planned if self.holds(p.spec.episode)]
+
+
 def report_rows(settings: BenchSettings) -> list[ReportedRow]:
     """The rows of the results of ``settings``, in ``run_bench`` order (one per condition and
     seed), each naming the planned episode that gives its result."""

@@ -34,6 +34,7 @@ from agentcomm.protocol.codec import unpack_array
 from agentcomm.protocol.fidelity import EpisodeFidelity, slack_ms, step_overran
 from agentcomm.protocol.lockstep import PROXY, EnvEpisode, ProtocolError, control
 from agentcomm.protocol.plan import (
+    Shard,
     merge_claims,
     needs_coordinator,
     plan_episodes,
@@ -71,6 +72,8 @@ class Environment:
         self.concurrency = max(1, int(options.get("concurrency", 1)))
         self.clock = options.get("clock", "lockstep")
         self.given = set(options.get("given", ()))
+        # up --shards K: this pipeline runs every K-th planned episode (ids stay the plan's)
+        self.shard = Shard(*options.get("shard", (0, 1)))
         self.timeout = rt.config.timeout
         self.alive: dict[tuple[str, str], int] = {}  # roles bound and present: pid
         self.bound: dict[tuple[str, str], tuple[int, str]] = {}  # hello: (pid, token)
@@ -403,9 +406,10 @@ class Environment:
         """Run the planned episodes; the result rows, a silent method's under each condition
         (agentcomm.protocol.plan.report)."""
         planned = plan_episodes(self.settings, clock=self.clock, truth=truth)
-        self.total = len(planned)
         records: list[EpisodeRecord | None] = [None] * len(planned)
-        queue = iter(planned)
+        mine = self.shard.of(planned)
+        self.total = len(mine)
+        queue = iter(mine)
 
         async def worker() -> None:
             for p in queue:
@@ -466,8 +470,10 @@ async def run(config: RoleConfig) -> tuple[int, BenchResults | None]:
                 "keep_roles": not opts.get("stop_roles", True)}
             rt.put(rt.keys.ctl("plan"), control(0, 0, ENVIRONMENT, BROADCAST, env.plan_body))
             await env.plan_taken()
-            log(config.label, f"running {len(plan_episodes(settings))} episodes, "
-                              f"concurrency {env.concurrency}, clock {env.clock}")
+            shard = "" if env.shard.count == 1 else \
+                f", shard {env.shard.index} of {env.shard.count}"
+            log(config.label, f"running {len(env.shard.of(plan_episodes(settings)))} episodes, "
+                              f"concurrency {env.concurrency}, clock {env.clock}{shard}")
             started = time.perf_counter()
             records = await env.run_all(truth)
             seconds = time.perf_counter() - started

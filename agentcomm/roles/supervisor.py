@@ -26,7 +26,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +43,7 @@ from agentcomm.protocol.auth import (
 )
 from agentcomm.protocol.clock import WallClock
 from agentcomm.protocol.live import control_file_text
-from agentcomm.protocol.plan import needs_coordinator, plan_episodes, report
+from agentcomm.protocol.plan import Shard, needs_coordinator, plan_episodes, report
 from agentcomm.protocol.text import printable
 from agentcomm.protocol.watch import ChildExit, RunWatch
 from agentcomm.transport.keys import ROLES
@@ -93,6 +93,8 @@ class UpOptions:
     insecure: bool = False        # --insecure: no run key, unauthenticated messages
     master: bytes | None = None   # the run's master key (--run-key); None: a fresh one
     control_file: str | None = None  # where agentcomm ctl finds the run (issue 13)
+    shards: int = 1               # up --shards K: K whole pipelines, run_up merges them
+    shard: Shard = Shard()        # the part of the plan this supervisor's pipeline runs
 
 
 @dataclass
@@ -105,16 +107,17 @@ class UpOutcome:
 
 
 class Supervisor:
-    def __init__(self, opts: UpOptions, progress=None) -> None:
+    def __init__(self, opts: UpOptions, progress=None, logdir: Path | None = None) -> None:
         self.opts = opts
         self.progress = progress
         self.children: list[Child] = []
         self.records: dict[int, EpisodeRecord] = {}
-        self.watch = RunWatch(WallClock(), len(plan_episodes(opts.settings)), opts.timeout)
+        self.watch = RunWatch(WallClock(), len(opts.shard.of(plan_episodes(opts.settings))),
+                              opts.timeout)
         self.plan: dict | None = None
         self.rt: Runtime | None = None
         self.alive: dict[tuple[str, str], int] = {}
-        self.logdir = Path(tempfile.mkdtemp(prefix=f"agentcomm-{opts.run}-"))
+        self.logdir = logdir or Path(tempfile.mkdtemp(prefix=f"agentcomm-{opts.run}-"))
         # issue 10: a fresh master key per run (unless given); children get only their own
         # pair keys, through an inherited pipe (never argv, the environment or a file).
         self.master = None if opts.insecure else (opts.master or new_master())
@@ -197,7 +200,8 @@ class Supervisor:
             wanted.append(("coordinator", "coordinator", []))
         if "env" in o.roles:
             plan = {"plan": o.settings.to_dict(), "concurrency": o.concurrency,
-                    "clock": o.clock, "given": list(o.given)}
+                    "clock": o.clock, "given": list(o.given),
+                    "shard": [o.shard.index, o.shard.count]}
             wanted.append(("env", "env", ["--plan", json.dumps(plan), "--quiet"]
                            + o.extra_env_args))
         env = dict(os.environ)
@@ -397,6 +401,8 @@ async def _up(sup: Supervisor) -> UpOutcome:
 def run_up(opts: UpOptions, progress=None) -> UpOutcome:
     """Run ``up``; its log directory is removed after a successful run and kept (named in
     ``UpOutcome.logdir``) after a failure, so nothing is left behind that nobody needs."""
+    if opts.shards > 1:
+        return _run_shards(opts, progress)
     sup = Supervisor(opts, progress)
     try:
         outcome = asyncio.run(_up(sup))
@@ -409,4 +415,87 @@ def run_up(opts: UpOptions, progress=None) -> UpOutcome:
         shutil.rmtree(sup.logdir, ignore_errors=True)
     else:
         outcome.logdir = sup.logdir
+    return outcome
+
+
+# -- up --shards K ---------------------------------------------------------------------------------
+# A lockstep step is a chain (environment -> agents -> proxy -> agents -> environment) in
+# which the environment and the proxy are serial stages, so one pipeline keeps about 1.3 of
+# this machine's 2 cores busy (docs/networked.md, Speed).  K pipelines that share nothing,
+# each with its own hub, run key and roles, over every K-th planned episode, fill the cores;
+# the episodes are the plan's, with the plan's ids and seeds, so the merged results are the
+# ones a single pipeline gives (tests/net/test_net_shards.py).
+
+def _shard_options(opts: UpOptions, index: int) -> UpOptions:
+    return replace(opts, run=f"{opts.run}-{index}", shard=Shard(index, opts.shards),
+                   control_file=None, shards=1)
+
+
+async def _up_shards(sups: list[Supervisor]) -> UpOutcome:
+    """Run the pipelines together; the first one that fails stops the others (a signal
+    reaches only the runtime that installed its handler last, so the same path carries a
+    Ctrl-C to every pipeline), and its outcome, named by shard, is the run's."""
+    tasks = {asyncio.ensure_future(_up(s)): i for i, s in enumerate(sups)}
+    outcomes: dict[int, UpOutcome] = {}
+    failed: tuple[int, UpOutcome] | None = None
+    pending = set(tasks)
+    while pending:
+        done, pending = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
+        for t in done:
+            i, outcome = tasks[t], t.result()
+            outcomes[i] = outcome
+            if outcome.code != 0 and failed is None:
+                failed = (i, outcome)
+                for s in sups:
+                    if s.rt is not None and not s.rt.stop.is_set():
+                        s.rt.interrupted = s.rt.interrupted or f"shard {i} failed"
+                        s.rt.stop.set()
+    if failed is not None:
+        i, outcome = failed
+        return UpOutcome(outcome.code, f"shard {i} of {len(sups)}: {outcome.message}",
+                         processes=[p for j in sorted(outcomes) for p in outcomes[j].processes])
+    settings = sups[0].opts.settings
+    plans = [s.plan for s in sups if s.plan]
+    if plans:
+        settings = BenchSettings.from_dict(plans[0])
+    records: dict[int, EpisodeRecord] = {}
+    for s in sups:
+        records.update(s.records)
+    rows = report(settings, records)
+    seconds = max(float((s.finished or {}).get("seconds", 0.0)) for s in sups)
+    return UpOutcome(0, "", BenchResults(settings, rows, summarize_records(rows), seconds),
+                     processes=[p for j in sorted(outcomes) for p in outcomes[j].processes])
+
+
+def _run_shards(opts: UpOptions, progress=None) -> UpOutcome:
+    logdir = Path(tempfile.mkdtemp(prefix=f"agentcomm-{opts.run}-"))
+    done = [0] * opts.shards
+    totals = [0] * opts.shards
+
+    def counter(i: int):
+        def update(n: int, total: int) -> None:
+            done[i], totals[i] = n, total
+            if progress is not None:
+                progress(sum(done), sum(totals))
+        return update
+
+    sups = []
+    for i in range(opts.shards):
+        own = logdir / f"shard{i}"
+        own.mkdir()
+        sups.append(Supervisor(_shard_options(opts, i), counter(i), own))
+        totals[i] = sups[-1].watch.total
+    try:
+        outcome = asyncio.run(_up_shards(sups))
+    except KeyboardInterrupt:
+        outcome = UpOutcome(130, "interrupted (SIGINT) "
+                            + "; ".join(f"shard {i} {s.watch.where()}"
+                                        for i, s in enumerate(sups)))
+    finally:
+        for s in sups:
+            s.stop_children()
+    if outcome.code == 0:
+        shutil.rmtree(logdir, ignore_errors=True)
+    else:
+        outcome.logdir = logdir
     return outcome
