@@ -4,6 +4,7 @@
     .venv/bin/python benchmarks/realtime_latency.py --part delay --latency-ms 100
     .venv/bin/python benchmarks/realtime_latency.py --part delay --repeat 4 --compare
     .venv/bin/python benchmarks/realtime_latency.py --part delay --repeat 4 --against /tmp/main
+    .venv/bin/python benchmarks/realtime_latency.py --part delay --task cp --repeat 4
     .venv/bin/python benchmarks/realtime_latency.py --part agreement --episodes 12
 
 Part 1 (delay): ``agentcomm up --clock realtime --latency-ms L`` on NAV; an independent Zenoh
@@ -102,10 +103,11 @@ def connect(endpoint: str):
     sys.exit("could not reach the router of agentcomm up")
 
 
-def delay(latency_ms: float, episodes: int, env: dict[str, str] | None = None) -> DelayFigures:
+def delay(latency_ms: float, episodes: int, env: dict[str, str] | None = None,
+          task: str = "nav") -> DelayFigures:
     run, endpoint = new_run_id(), f"tcp/127.0.0.1:{free_port()}"
     up = subprocess.Popen(
-        UP + ["--task", "nav", "--method", "full", "--latency-ms", str(latency_ms),
+        UP + ["--task", task, "--method", "full", "--latency-ms", str(latency_ms),
               "--episodes", str(episodes), "--concurrency", str(episodes), "--clock",
               "realtime", "--step-ms", str(STEP_MS), "--run", run, "--listen", endpoint,
               "--json", "--no-record"],
@@ -209,7 +211,7 @@ def figures(seen: list[tuple[float, str, bytes, float | None]], probe_delays: li
 
 
 def delays(latency_ms: float, episodes: int, repeat: int, compare: bool,
-           against: str | None = None) -> None:
+           against: str | None = None, task: str = "nav") -> None:
     if against:  # the same runs on another tree (e.g. main), alternated with this one
         loops = {"this tree": {}, f"{against}": {"PYTHONPATH": against}}
     elif compare:
@@ -219,7 +221,7 @@ def delays(latency_ms: float, episodes: int, repeat: int, compare: bool,
     runs: dict[str, list[DelayFigures]] = {name: [] for name in loops}
     for _ in range(repeat):
         for name, env in loops.items():  # alternated: both see the same moments of load
-            f = delay(latency_ms, episodes, env)
+            f = delay(latency_ms, episodes, env, task)
             runs[name].append(f)
             print(f"{name + ': ' if name else ''}{f.line(latency_ms)}", flush=True)
     if repeat > 1 or len(loops) > 1:
@@ -262,6 +264,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--part", choices=("delay", "agreement", "both"), default="both")
     ap.add_argument("--latency-ms", type=float, default=100.0)
+    ap.add_argument("--task", choices=("nav", "cp", "search"), default="nav",
+                    help="delay part: nav's copies all come from the coordinator; cp's and "
+                         "search's from every agent, at their own moments of the step")
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--repeat", type=int, default=1, help="short delay runs; the best is shown")
     ap.add_argument("--compare", action="store_true",
@@ -271,7 +276,7 @@ def main() -> None:
                          "checkout of main; its packages are taken through PYTHONPATH)")
     a = ap.parse_args()
     if a.part in ("delay", "both"):
-        delays(a.latency_ms, a.episodes, a.repeat, a.compare, a.against)
+        delays(a.latency_ms, a.episodes, a.repeat, a.compare, a.against, a.task)
     if a.part in ("agreement", "both"):
         agreement(max(a.episodes, 12))
 
