@@ -51,6 +51,27 @@ def role_processes(tag: str | None = None) -> list[tuple[int, str]]:
     return out
 
 
+def role_children(parent: int) -> list[tuple[int, str, list[str]]]:
+    """(pid, name, argv) of the role processes started by ``parent`` under this test's tag;
+    name as ``up`` names them: 'agent 2', 'proxy', 'env', 'coordinator'."""
+    out = []
+    for child, cmd in role_processes(os.environ.get(TAG)):
+        try:
+            ppid = int(Path(f"/proc/{child}/stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            continue
+        if ppid != parent:
+            continue
+        args = cmd.split()
+        module = args[2]
+        if module == "agents":
+            name = f"agent {args[args.index('--id') + 1]}"
+        else:
+            name = {"environment": "env", "channel_proxy": "proxy"}.get(module, module)
+        out.append((child, name, args))
+    return out
+
+
 def client_session(endpoint: str, proc: subprocess.Popen | None = None,
                    seconds: float = 90.0):
     """A Zenoh client session on ``endpoint`` (the router of an ``up`` started by the test),

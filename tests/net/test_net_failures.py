@@ -12,28 +12,14 @@ import time
 from pathlib import Path
 
 import pytest
-from net_helpers import role_processes
+from net_helpers import role_children
 
 pytestmark = [pytest.mark.net, pytest.mark.slow]
 
 
 def _children_of(pid: int) -> dict[str, int]:
     """{'agent 2': pid, 'proxy': pid, ...} of the role processes started by ``pid``."""
-    out = {}
-    for child, cmd in role_processes(os.environ.get("AGENTCOMM_TEST_TAG")):
-        try:
-            ppid = int(Path(f"/proc/{child}/stat").read_text().rsplit(")", 1)[1].split()[1])
-        except (OSError, IndexError, ValueError):
-            continue
-        if ppid != pid:
-            continue
-        args = cmd.split()
-        module = args[2]
-        if module == "agents":
-            out[f"agent {args[args.index('--id') + 1]}"] = child
-        else:
-            out[{"environment": "env", "channel_proxy": "proxy"}.get(module, module)] = child
-    return out
+    return {name: child for child, name, _ in role_children(pid)}
 
 
 class Run:

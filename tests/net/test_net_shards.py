@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from net_helpers import role_processes
+from net_helpers import role_children
 
 from agentcomm.bench.conditions import BenchSettings
 from agentcomm.bench.results import json_document
@@ -44,17 +44,7 @@ def test_three_pipelines_equal_bench(no_orphans) -> None:
 def _pipelines(up: int) -> dict[str, dict[str, int]]:
     """{run id: {'agent 2': pid, 'env': pid, ...}} of the role processes ``up`` started."""
     out: dict[str, dict[str, int]] = {}
-    for child, cmd in role_processes(os.environ.get("AGENTCOMM_TEST_TAG")):
-        try:
-            ppid = int(Path(f"/proc/{child}/stat").read_text().rsplit(")", 1)[1].split()[1])
-        except (OSError, IndexError, ValueError):
-            continue
-        if ppid != up:
-            continue
-        args = cmd.split()
-        name = {"environment": "env", "channel_proxy": "proxy"}.get(args[2], args[2])
-        if name == "agents":
-            name = f"agent {args[args.index('--id') + 1]}"
+    for child, name, args in role_children(up):
         out.setdefault(args[args.index("--run") + 1], {})[name] = child
     return out
 
