@@ -214,6 +214,9 @@ def up(
                 err.print(f"live view on ws://localhost:{live_port} (Foxglove: Open "
                           "connection)")
     # ---
+    from agentcomm.protocol.plan import plan_episodes
+    total = len(plan_episodes(settings))
+    shards = max(1, min(shards, total))  # a pipeline with no episode would only start up
     opts = UpOptions(settings=settings, run=run, roles=wanted,
                      listen=tuple(listen or ()), connect=tuple(connect or ()),
                      concurrency=concurrency, clock=clock, timeout=timeout,
@@ -222,8 +225,6 @@ def up(
                      record_args=tuple(record_opts.to_args()),
                      control_file=str(control_file(run)),  # agentcomm ctl (issue 13)
                      shards=shards)
-    from agentcomm.protocol.plan import plan_episodes
-    total = len(plan_episodes(settings))
     with progress_bar(total, "episodes", quiet=as_json) as bar:
         job = bar.add_task(f"up {opts.run}", total=total)
         try:
@@ -251,6 +252,9 @@ def up(
     print_summary(results, title="agentcomm up")
     if record is not None:
         nxt = f"agentcomm analyze {record}   (failure modes, tagged per episode)"
+    elif shards > 1:  # a sharded run cannot record (refused above)
+        nxt = ("agentcomm up ... without --shards and --no-record, then agentcomm analyze "
+               "runs/RUN.mcap")
     else:
         nxt = "agentcomm up ... without --no-record, then agentcomm analyze runs/RUN.mcap"
     explain(results, next_step=nxt, recording=record)
