@@ -435,21 +435,30 @@ async def _up_shards(sups: list[Supervisor]) -> UpOutcome:
     """Run the pipelines together; the first one that fails stops the others (a signal
     reaches only the runtime that installed its handler last, so the same path carries a
     Ctrl-C to every pipeline), and its outcome, named by shard, is the run's."""
+    def stop_all(why: str) -> None:
+        for i, s in enumerate(sups):
+            if i not in outcomes and s.rt is not None and not s.rt.stop.is_set():
+                s.rt.interrupted = s.rt.interrupted or why
+                s.rt.stop.set()
+
     tasks = {asyncio.ensure_future(_up(s)): i for i, s in enumerate(sups)}
     outcomes: dict[int, UpOutcome] = {}
     failed: tuple[int, UpOutcome] | None = None
     pending = set(tasks)
+    loop = asyncio.get_running_loop()
     while pending:
         done, pending = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
+        # The handler installed last may be a finished pipeline's, whose stop nobody
+        # awaits any more: from now on a signal stops every pipeline still running.
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError):  # not main thread
+                loop.add_signal_handler(sig, stop_all, signal.Signals(sig).name)
         for t in done:
             i, outcome = tasks[t], t.result()
             outcomes[i] = outcome
             if outcome.code != 0 and failed is None:
                 failed = (i, outcome)
-                for s in sups:
-                    if s.rt is not None and not s.rt.stop.is_set():
-                        s.rt.interrupted = s.rt.interrupted or f"shard {i} failed"
-                        s.rt.stop.set()
+                stop_all(f"shard {i} failed")
     if failed is not None:
         i, outcome = failed
         return UpOutcome(outcome.code, f"shard {i} of {len(sups)}: {outcome.message}",
