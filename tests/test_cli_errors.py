@@ -302,6 +302,7 @@ def test_ctl_set_names_a_bad_value_before_looking_for_the_run(tmp_path, monkeypa
      "drop --listen/--connect/--roles, or drop --shards"),
     (["--shards", "2", "--no-record", "--roles", "env,proxy"],
      "drop --listen/--connect/--roles, or drop --shards"),
+    (["--shards", "2", "--no-record", "--run", "r" * 63], "give a shorter --run"),
 ])
 def test_up_shards_it_cannot_run(args, message, tmp_path, monkeypatch):
     """``up --shards K`` refuses what K pipelines cannot do, before any process starts (and

@@ -177,6 +177,9 @@ def up(
     if not settings.channel.is_clean():
         given.append("channel")
     run = _check_run(run or new_run_id())
+    if shards > 1 and len(f"{run}-{shards - 1}") > 64:
+        fail(f"--run {run!r} is too long for --shards {shards}: the pipelines are runs "
+             f"{run}-0 .. {run}-{shards - 1}, at most 64 characters each; give a shorter --run")
     if no_record:
         record = None
     elif record is None and "proxy" in wanted:
