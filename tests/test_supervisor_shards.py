@@ -30,8 +30,8 @@ class FakeSupervisor:
     records: dict = field(default_factory=dict)
 
 
-@pytest.mark.skipif(not hasattr(signal, "SIGINT") or os.name != "posix",
-                    reason="needs POSIX signals for loop.add_signal_handler")
+@pytest.mark.skipif(os.name != "posix",
+                    reason="needs POSIX signals: asyncio's loop.add_signal_handler")
 def test_a_signal_after_one_pipeline_ended_stops_the_others(monkeypatch) -> None:
     """Each pipeline's runtime installs its signal handler, the last one wins; when that
     pipeline has ended, a Ctrl-C must still stop the others (not wait for their end)."""

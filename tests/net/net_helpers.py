@@ -72,6 +72,18 @@ def role_children(parent: int) -> list[tuple[int, str, list[str]]]:
     return out
 
 
+@contextlib.contextmanager
+def killed_on_exit(proc: subprocess.Popen):
+    """``proc`` for the block; killed and reaped after it if still running (a test that
+    failed half-way must not leave an ``up`` behind)."""
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
 def client_session(endpoint: str, proc: subprocess.Popen | None = None,
                    seconds: float = 90.0):
     """A Zenoh client session on ``endpoint`` (the router of an ``up`` started by the test),

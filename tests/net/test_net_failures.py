@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
-from net_helpers import role_children
+from net_helpers import killed_on_exit, role_children
 
 pytestmark = [pytest.mark.net, pytest.mark.slow]
 
@@ -72,18 +72,13 @@ class Run:
 @pytest.mark.parametrize("victim", ["agent 2", "proxy"])
 def test_killing_a_role_stops_up(victim: str, no_orphans) -> None:
     run = Run()
-    up = run.proc
-    try:
+    with killed_on_exit(run.proc) as up:
         kids = run.wait_running()
         pid = kids[victim]
         killed = time.monotonic()
         os.kill(pid, signal.SIGKILL)
         _, err = up.communicate(timeout=60)
         elapsed = time.monotonic() - killed
-    finally:
-        if up.poll() is None:
-            up.kill()
-            up.communicate()
     assert up.returncode not in (0, None)
     # A bound against hangs, not a speed figure (idle: 1-3 s): the environment's account, up
     # to ACCOUNT_S, then stopping the others (3 s grace), on a host loaded many times over.
@@ -95,15 +90,10 @@ def test_killing_a_role_stops_up(victim: str, no_orphans) -> None:
 
 def test_ctrl_c_stops_everything(no_orphans) -> None:
     run = Run()
-    up = run.proc
-    try:
+    with killed_on_exit(run.proc) as up:
         run.wait_running()
         up.send_signal(signal.SIGINT)
         _, err = up.communicate(timeout=60)
-    finally:
-        if up.poll() is None:
-            up.kill()
-            up.communicate()
     assert up.returncode == 130, err
     assert "interrupted" in err
 

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from net_helpers import role_children
+from net_helpers import killed_on_exit, role_children
 
 from agentcomm.bench.conditions import BenchSettings
 from agentcomm.bench.results import json_document
@@ -73,16 +73,11 @@ def _wait_started(up: subprocess.Popen, n: int = 7) -> dict[str, dict[str, int]]
 def test_a_failed_pipeline_stops_the_others(no_orphans) -> None:
     from agentcomm.transport.keys import new_run_id
     run = new_run_id()
-    up = _start(run)
-    try:
+    with killed_on_exit(_start(run)) as up:
         pipes = _wait_started(up)
         pid = pipes[f"{run}-1"]["agent 2"]
         os.kill(pid, signal.SIGKILL)
         _, err = up.communicate(timeout=90)
-    finally:
-        if up.poll() is None:
-            up.kill()
-            up.communicate()
     assert up.returncode == 1, err
     text = " ".join(err.split())
     assert "shard 1 of 2" in text and "agent 2" in text and f"pid {pid}" in text, text
@@ -94,14 +89,9 @@ def test_a_failed_pipeline_stops_the_others(no_orphans) -> None:
 
 def test_ctrl_c_stops_every_pipeline(no_orphans) -> None:
     from agentcomm.transport.keys import new_run_id
-    up = _start(new_run_id())
-    try:
+    with killed_on_exit(_start(new_run_id())) as up:
         _wait_started(up)
         up.send_signal(signal.SIGINT)
         _, err = up.communicate(timeout=90)
-    finally:
-        if up.poll() is None:
-            up.kill()
-            up.communicate()
     assert up.returncode == 130, err
     assert "interrupted" in err
