@@ -39,13 +39,11 @@ def test_a_signal_after_one_pipeline_ended_stops_the_others(monkeypatch) -> None
 
     async def fake_up(sup: FakeSupervisor) -> sv.UpOutcome:
         loop = asyncio.get_running_loop()
-        sup.rt = FakeRuntime()
-        if sup.quick:  # enters last (its handler wins), then ends at once
+        if sup.quick:  # ends once its handler is the one installed last
             await quick_done.wait()
             return sv.UpOutcome(0, "")
+        sup.rt, quick.rt = FakeRuntime(), FakeRuntime()
         loop.add_signal_handler(signal.SIGINT, sup.rt.on_signal, signal.SIGINT)
-        await asyncio.sleep(0)
-        quick.rt = FakeRuntime()
         loop.add_signal_handler(signal.SIGINT, quick.rt.on_signal, signal.SIGINT)
         quick_done.set()
         for _ in range(50):  # event-loop turns (no time passes): up takes in the end
