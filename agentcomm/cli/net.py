@@ -325,8 +325,9 @@ def env(
 
 def _run_role(coro):
     from agentcomm.roles.loop import run
-    from agentcomm.transport.runtime import RoleFailure
+    from agentcomm.transport.runtime import RoleFailure, enable_stack_dumps
     from agentcomm.transport.session import NetError
+    enable_stack_dumps()
     profile_dir = os.environ.get("AGENTCOMM_PROFILE")
     try:
         if profile_dir:  # benchmarks/net_speed.py --profile: one cProfile dump per role

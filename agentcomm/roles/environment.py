@@ -396,8 +396,14 @@ class Environment:
             handle.cancel()
 
     async def heartbeat(self) -> None:
+        """``ctl/progress`` every :data:`HEARTBEAT_S`, from start-up on: up's sign that this
+        environment is alive.  ``beat`` counts up in each process (``pid``), so a replayed
+        heartbeat (valid tags, old bytes) is told from a new one and keeps no dead run
+        looking alive."""
+        beat = 0
         while True:
-            body = {"done": self.done, "total": self.total,
+            beat += 1
+            body = {"beat": beat, "pid": os.getpid(), "done": self.done, "total": self.total,
                     "inflight": [[e, ep.t] for e, ep in sorted(self.inflight.items())]}
             self.rt.put(self.keys.ctl("progress"), control(0, 0, ENVIRONMENT, BROADCAST, body))
             await asyncio.sleep(HEARTBEAT_S)
@@ -416,7 +422,6 @@ class Environment:
                 records[p.spec.episode] = await self.run_episode(p)
 
         workers = [asyncio.ensure_future(worker()) for _ in range(self.concurrency)]
-        beat = asyncio.ensure_future(self.heartbeat())
         binder = asyncio.ensure_future(self.binder())
         stop = asyncio.ensure_future(self.rt.stop.wait())
         try:
@@ -436,7 +441,6 @@ class Environment:
         finally:
             for w in workers:
                 w.cancel()
-            beat.cancel()
             binder.cancel()
             stop.cancel()
         return report(self.settings, {i: r for i, r in enumerate(records) if r is not None})
@@ -456,6 +460,7 @@ async def run(config: RoleConfig) -> tuple[int, BenchResults | None]:
         rt.subscribe(rt.keys.ctl("load"), env.on_load)
         rt.subscribe_liveliness(rt.keys.alive_all, env.on_alive)
         rt.announce()
+        beat = asyncio.ensure_future(env.heartbeat())
         try:
             await env.wait_roles()
             # The claims of the roles bound by their checked hellos (issue 10).
@@ -483,6 +488,8 @@ async def run(config: RoleConfig) -> tuple[int, BenchResults | None]:
             rt.put(rt.keys.ctl("error"), control(0, 0, ENVIRONMENT, BROADCAST,
                                                  {"role": "env", "message": msg}))
             return 1, None
+        finally:
+            beat.cancel()
         results = BenchResults(settings, records, summarize_records(records), seconds)
         # The episodes run, each of which sent up one ctl/result (fewer than the result rows
         # when a silent method's stand for every condition).

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hashlib
 import json
 import logging
 import os
@@ -47,7 +48,7 @@ from agentcomm.protocol.plan import Shard, needs_coordinator, plan_episodes, rep
 from agentcomm.protocol.text import printable
 from agentcomm.protocol.watch import ChildExit, RunWatch
 from agentcomm.transport.keys import ROLES
-from agentcomm.transport.runtime import RoleConfig, RoleFailure, Runtime, log
+from agentcomm.transport.runtime import RoleConfig, RoleFailure, Runtime, enable_stack_dumps, log
 from agentcomm.transport.security import ENV_VAR, role_config
 from agentcomm.transport.session import Endpoints, endpoints, free_port, lease_ms
 from agentcomm.wire import RejectKind, WireError, decode_control
@@ -115,6 +116,8 @@ class Supervisor:
         self.watch = RunWatch(WallClock(), len(opts.shard.of(plan_episodes(opts.settings))),
                               opts.timeout)
         self.plan: dict | None = None
+        self._beats: dict[Any, int] = {}  # environment pid -> its last heartbeat (_news)
+        self._had: set[bytes] = set()  # digests of the other ctl messages had (_news)
         self.rt: Runtime | None = None
         self.alive: dict[tuple[str, str], int] = {}
         self.logdir = logdir or Path(tempfile.mkdtemp(prefix=f"agentcomm-{opts.run}-"))
@@ -259,6 +262,8 @@ class Supervisor:
             header, body = decode_control(payload)
         except WireError:
             return
+        if not self._news(what, header.episode, body, payload):
+            return
         w = self.watch
         w.heard()
         if what == "result":
@@ -279,6 +284,27 @@ class Supervisor:
             w.on_finished(body)
         elif what == "plan":
             self.plan = body.get("settings")
+
+    def _news(self, what: str, episode: int, body: dict, payload: bytes) -> bool:
+        """Whether a checked ``ctl`` message is one up has not had.  Anyone on the network
+        can republish the environment's messages verbatim (their tags stay valid), and a
+        replayed message must neither count as a sign of life (it would keep a dead or
+        stuck run from ever being called so) nor undo what came after it: a heartbeat is
+        news only with a higher ``beat``, a result only for an episode not yet in, anything
+        else only the first time its bytes arrive."""
+        if what == "progress":  # beats count from 1 in each environment process
+            beat, pid = body.get("beat"), body.get("pid")
+            if type(beat) is not int or beat <= self._beats.get(pid, 0):
+                return False
+            self._beats[pid] = beat
+            return True
+        if what == "result":
+            return episode not in self.records
+        digest = hashlib.blake2b(payload, digest_size=16).digest()
+        if digest in self._had:
+            return False
+        self._had.add(digest)
+        return True
 
     def on_alive(self, key: str, _payload: bytes, deleted: bool) -> None:
         parts = key.split("/alive/", 1)[-1].split("/")
@@ -401,6 +427,7 @@ async def _up(sup: Supervisor) -> UpOutcome:
 def run_up(opts: UpOptions, progress=None) -> UpOutcome:
     """Run ``up``; its log directory is removed after a successful run and kept (named in
     ``UpOutcome.logdir``) after a failure, so nothing is left behind that nobody needs."""
+    enable_stack_dumps()
     if opts.shards > 1:
         return _run_shards(opts, progress)
     sup = Supervisor(opts, progress)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import faulthandler
 import gc
 import logging
 import os
@@ -99,6 +100,14 @@ def setup_logging() -> None:
         with contextlib.suppress(Exception):  # already initialised in this process
             zenoh.init_log_from_env_or(ZENOH_LOG_DEFAULT)
     _logging_ready = True
+
+
+def enable_stack_dumps() -> None:
+    """``kill -USR1 PID`` makes the process write every thread's Python stack to its stderr
+    (a role's log under ``up``) and go on: how to see where a run that seems stuck waits,
+    without stopping it.  The deploy tests send it before they give up on a run."""
+    if hasattr(signal, "SIGUSR1"):  # not on Windows
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
 
 
 def log(label: str, message: str, level: int = logging.INFO) -> None:

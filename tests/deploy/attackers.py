@@ -15,6 +15,15 @@ none, or a stolen role's) and, until closed, keeps making every attack listed in
 
 Each forged message goes out twice: unauthenticated (wire version 1) and sealed with keys the
 attacker made up (or stole: ``keys``), so both the "no tag" and the "wrong tag" paths run.
+
+The attacker listens through a ring buffer on Zenoh's side and reads it from its attack
+thread.  Genuine messages are published with ``CongestionControl.BLOCK``, so a reader whose
+queue in the router fills holds the run back: a Python callback competing for the GIL with
+the attack loop could be that reader on a loaded host, and the test's duration would then
+be the scheduler's, not the run's.  A slow reader is a denial of service of its own
+(docs/security.md, threat model); these attacks are about what a run reports.  It hears
+remote samples only, so the forged deliveries race the proxy's copies, not its own earlier
+forgeries (which, fed back, kept a thousand races a round going for the whole run).
 """
 
 from __future__ import annotations
@@ -60,12 +69,23 @@ class Attacker:
         self.reports: dict[str, dict] = {}
         self.sent: dict[str, int] = {}
         self.stop = threading.Event()
-        self.subs = [session.declare_subscriber(self.base + "**", self._seen),
+        self.heard = session.declare_subscriber(
+            self.base + "**", zenoh.handlers.RingChannel(4096),
+            allowed_origin=zenoh.Locality.REMOTE)
+        self.subs = [self.heard,
                      session.liveliness().declare_subscriber(self.base + "alive/**",
                                                              self._alive, history=True)]
         self.thread = threading.Thread(target=self._loop, daemon=True)
 
     # -- what the attacker learns -----------------------------------------------------------
+    def listen(self) -> None:
+        """Take what the ring buffer holds (the oldest samples are gone if it filled)."""
+        for _ in range(4096):
+            sample = self.heard.try_recv()
+            if sample is None:
+                return
+            self._seen(sample)
+
     def _seen(self, sample) -> None:
         key = str(sample.key_expr)[len(self.base):]
         data = sample.payload.to_bytes()
@@ -89,7 +109,7 @@ class Attacker:
                         continue
                     self.genuine.append((key, m))
                 if key.startswith("rx/") and header is None and len(self.races) < 1000:
-                    self.races.append((key, m))  # raced from the attack thread
+                    self.races.append((key, m))  # a genuine copy, raced next round
 
     def _alive(self, sample) -> None:
         if sample.kind == zenoh.SampleKind.PUT:
@@ -178,7 +198,8 @@ class Attacker:
     def _loop(self) -> None:
         rounds = 0
         while not self.stop.wait(0.02):
-            for attack in (self.rx, self.starts, self.stop_and_error, self.tx, self.replay):
+            for attack in (self.listen, self.rx, self.starts, self.stop_and_error, self.tx,
+                           self.replay):
                 try:
                     attack()
                 except Exception:  # noqa: BLE001 - the session closing at the end

@@ -109,6 +109,44 @@ class Procs:
     def logs(self) -> str:
         return "\n".join(f"--- {n}:\n{self.log(n)[-1500:]}" for n in self.procs)
 
+    def communicate(self, name: str, timeout: float) -> str:
+        """The stdout of process ``name`` once it has exited; if it is still running after
+        ``timeout`` s, an AssertionError that says where every process of the test's runs,
+        and this one's threads, were waiting (their stacks and the ends of their logs)."""
+        proc = self.procs[name]
+        try:
+            out, _ = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"{name} still running after {timeout:g} s\n"
+                                 + self.where_stuck()) from None
+        return out.decode(errors="replace") if out else ""
+
+    def where_stuck(self) -> str:
+        """Stacks of the test's role processes (``kill -USR1``: agentcomm's stack dump),
+        of this process's threads, and the ends of the logs: what a hung run leaves to
+        read in CI, where nothing else of it is kept."""
+        import faulthandler
+        import glob
+        import tempfile
+        for pid, _ in of_runs(self.runs):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGCONT)
+                os.kill(pid, signal.SIGUSR1)
+        time.sleep(1.0)  # the dumps are written by the processes' own signal handlers
+        with tempfile.TemporaryFile("w+") as fh:
+            faulthandler.dump_traceback(fh, all_threads=True)
+            fh.seek(0)
+            ours = fh.read()
+        logs = [(n, str(self.logdir / f"{n}.log")) for n in self.procs]
+        for run in sorted(self.runs):  # up's children log under $TMPDIR/agentcomm-RUN-*/
+            logs += [(Path(f).name, f) for f in sorted(glob.glob(
+                os.path.join(tempfile.gettempdir(), f"agentcomm-{run}-*", "*.log")))]
+        parts = [f"--- the test process's threads:\n{ours[-3000:]}"]
+        for label, path in logs:
+            with contextlib.suppress(OSError):
+                parts.append(f"--- {label}:\n{Path(path).read_text(errors='replace')[-2500:]}")
+        return "\n".join(parts)
+
     def close(self) -> None:
         for p in self.procs.values():
             if p.poll() is None:

@@ -46,8 +46,7 @@ def _attacked_up(procs, tmp_path, keys: RoleKeys | None, up_args: list[str],
         session = client(secure, port, "agent-1")
     attacker = Attacker(session, run, keys=keys).start()
     try:
-        out, _ = up.communicate(timeout=180)
-        out = out.decode()
+        out = procs.communicate("up", 180)
     finally:
         attacker.close()
         session.close()
