@@ -14,7 +14,6 @@ Forgeries that are indistinguishable from genuine messages (a well-formed delive
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import subprocess
@@ -22,6 +21,7 @@ import threading
 import time
 
 import pytest
+import zenoh
 from deploy_helpers import (
     AGENTCOMM,
     free_port,
@@ -62,26 +62,32 @@ class Attack:
         self.session = zenoh_client(ep)
         self.inflight: set[int] = set()
         self.fuzzer = Fuzzer(seed=seed, episodes_in_flight=lambda: sorted(self.inflight))
-        self.mine: set[bytes] = set()
         self.reports: dict[str, dict] = {}
         self.sent = 0
         self.first_round = threading.Event()  # every kind has gone out on every key
         self.stop = threading.Event()
-        self.lock = threading.Lock()
         base = f"agentcomm/{run}/"
-        self.sub = self.session.declare_subscriber(base + "**", self._seen)
+        # Read from the flood thread through a ring buffer on Zenoh's side, remote samples
+        # only: a Python callback would be a reader that, on a loaded host, holds back
+        # every role publishing with BLOCK (tests/deploy/attackers.py), and the session's
+        # own forgeries are nothing to learn from.
+        self.sub = self.session.declare_subscriber(base + "**",
+                                                   zenoh.handlers.RingChannel(4096),
+                                                   allowed_origin=zenoh.Locality.REMOTE)
         self.pubs = {k: self.session.declare_publisher(base + k) for k in KEYS}
         self.thread = threading.Thread(target=self._flood, daemon=True)
 
-    def _digest(self, payload: bytes) -> bytes:
-        return hashlib.blake2b(payload, digest_size=8).digest()
+    def listen(self) -> None:
+        """Learn from what the ring buffer holds (its oldest samples are gone if it filled)."""
+        for _ in range(4096):
+            sample = self.sub.try_recv()
+            if sample is None:
+                return
+            self._seen(sample)
 
     def _seen(self, sample) -> None:
         key = str(sample.key_expr).split(f"agentcomm/{self.run}/", 1)[1]
         data = sample.payload.to_bytes()
-        with self.lock:
-            if self._digest(data) in self.mine:
-                return
         try:
             messages = messages_of(data)
         except Exception:  # noqa: BLE001 - not ours, not valid: nothing to learn
@@ -108,8 +114,6 @@ class Attack:
 
     def _put(self, key: str, which: str | None = None) -> None:
         _, payload = self.fuzzer.message(key, KEYS[key], which)
-        with self.lock:
-            self.mine.add(self._digest(payload))
         self.pubs[key].put(payload)
         self.sent += 1
 
@@ -122,6 +126,7 @@ class Attack:
         keys = list(KEYS)
         rng = self.fuzzer.rng
         while not self.stop.wait(0.002):
+            self.listen()
             # A replay needs a genuine message of its key to replay; most keys never carry
             # one, and a replay drawn on such a key falls back to random bytes, so how many
             # replays went out depended on timing.  A replay is aimed at a key that has one.
