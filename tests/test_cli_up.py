@@ -133,7 +133,11 @@ def test_ctrl_c_inside_exec_of_a_string_still_exits_130(tmp_path, ours):
     script = (
         "import os, signal, sys\n"
         "from agentcomm.cli import entry\n"
-        f"if {ours}: signal.signal(signal.SIGINT, entry._on_sigint)\n"
+        # Python's own handler, as it installs it at start-up unless SIGINT is ignored: a
+        # process started in the background by a non-interactive shell inherits SIGINT
+        # ignored, and then nothing would raise at all.
+        f"signal.signal(signal.SIGINT, entry._on_sigint if {ours} else "
+        "signal.default_int_handler)\n"
         "try:\n"
         "    exec('import os, signal; os.kill(os.getpid(), signal.SIGINT); x = 1')\n"
         "except KeyboardInterrupt:\n"

@@ -106,8 +106,13 @@ def enable_stack_dumps() -> None:
     """``kill -USR1 PID`` makes the process write every thread's Python stack to its stderr
     (a role's log under ``up``) and go on: how to see where a run that seems stuck waits,
     without stopping it.  The deploy tests send it before they give up on a run."""
-    if hasattr(signal, "SIGUSR1"):  # not on Windows
-        faulthandler.register(signal.SIGUSR1, all_threads=True)
+    if not hasattr(signal, "SIGUSR1"):  # not on Windows
+        return
+    try:
+        sys.stderr.fileno()  # faulthandler writes to the file descriptor itself
+    except (AttributeError, ValueError, OSError):  # io.UnsupportedOperation is both
+        return  # stderr captured in memory (an in-process CLI runner): nothing to dump to
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
 
 
 def log(label: str, message: str, level: int = logging.INFO) -> None:
