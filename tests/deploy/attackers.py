@@ -24,10 +24,16 @@ be the scheduler's, not the run's.  A slow reader is a denial of service of its 
 (docs/security.md, threat model); these attacks are about what a run reports.  It hears
 remote samples only, so the forged deliveries race the proxy's copies, not its own earlier
 forgeries (which, fed back, kept a thousand races a round going for the whole run).
+
+It races only the latest ``RACES_PER_ROUND`` genuine deliveries of each round: every forgery
+costs each role that hears it a verify and a reject, so an unbounded queue would make the
+test's duration grow with how far the attack thread fell behind, while a few dozen a round
+already run every rejection path (next sequence number, wrong step, END_OF_STEP) many times.
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import json
 import threading
@@ -48,6 +54,7 @@ from agentcomm.wire import (
     encode_data,
 )
 
+RACES_PER_ROUND = 25
 ESCAPES = "\x1b[2J\x1b[31mPWNED\x1b]0;owned\x07\u202eraw"
 
 
@@ -65,7 +72,8 @@ class Attacker:
         self.spec: dict | None = None
         self.genuine: list[tuple[str, bytes]] = []
         self.tokens: list[str] = []
-        self.races: list[tuple[str, bytes]] = []
+        self.races: collections.deque[tuple[str, bytes]] = collections.deque(
+            maxlen=RACES_PER_ROUND)  # the latest genuine copies: see the module docstring
         self.reports: dict[str, dict] = {}
         self.sent: dict[str, int] = {}
         self.stop = threading.Event()
@@ -108,7 +116,7 @@ class Attacker:
                     if key.startswith(("ctl/rejected", "ctl/progress")):
                         continue
                     self.genuine.append((key, m))
-                if key.startswith("rx/") and header is None and len(self.races) < 1000:
+                if key.startswith("rx/") and header is None:
                     self.races.append((key, m))  # a genuine copy, raced next round
 
     def _alive(self, sample) -> None:
@@ -184,7 +192,8 @@ class Attacker:
 
     def rx(self) -> None:
         with self.lock:
-            races, self.races = self.races, []
+            races = list(self.races)
+            self.races.clear()
         for key, m in races:
             self._race(key, m)
 
