@@ -263,9 +263,12 @@ class Runtime:
         for t in self._tasks:
             t.cancel()
         if self.rejections.total and self.session is not None:
-            with contextlib.suppress(Exception):  # the final counts, best effort
+            try:  # the final counts, best effort; a role that could not send them says why
                 self.publish_rejections(final=True)
                 self.flush()  # now: the session closes before the loop would run it
+            except Exception as exc:  # noqa: BLE001 - exiting anyway; the log keeps the cause
+                log(self.config.label, f"final rejection counts not sent: "
+                                       f"{type(exc).__name__}: {exc}", logging.WARNING)
         for d in reversed(self._declared):
             with contextlib.suppress(Exception):  # already gone with the session
                 d.undeclare()

@@ -360,10 +360,7 @@ def test_compose_commands_run_on_loopback(proto, procs, tmp_path) -> None:
         procs.start(name, cmd, env=extra.get(name))
     envp = procs.start("environment", env_cmd, stdout=subprocess.PIPE,
                        env=extra.get("environment"))
-    try:
-        out, _ = envp.communicate(timeout=90)
-    except subprocess.TimeoutExpired:
-        pytest.fail(f"the environment did not finish in 90 s\n{procs.logs()}")
+    out = procs.communicate("environment", 90)
     assert envp.returncode == 0, procs.logs()
     doc = json.loads(out)
     assert doc["episodes"] == reference("nav", "resilient", ChannelSettings(loss=0.3), 2)

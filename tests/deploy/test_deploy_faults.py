@@ -219,7 +219,7 @@ def test_the_proxy_can_be_restarted_within_a_run(procs, tmp_path) -> None:
             time.sleep(0.05)
         procs.start("proxy2", ["proxy", *common, "--loss", "0.2", "--record",
                                str(tmp_path / "b.mcap")])
-        out, _ = env.communicate(timeout=120)
+        out = procs.communicate("env", 120)
     finally:
         for s in subs:
             s.undeclare()

@@ -19,6 +19,7 @@ import os
 import subprocess
 import threading
 import time
+from collections.abc import Callable
 
 import pytest
 import zenoh
@@ -64,6 +65,7 @@ class Attack:
         self.fuzzer = Fuzzer(seed=seed, episodes_in_flight=lambda: sorted(self.inflight))
         self.reports: dict[str, dict] = {}
         self.sent = 0
+        self.heard, self.last_heard = 0, time.monotonic()  # for a failure's message
         self.first_round = threading.Event()  # every kind has gone out on every key
         self.stop = threading.Event()
         base = f"agentcomm/{run}/"
@@ -83,6 +85,8 @@ class Attack:
             sample = self.sub.try_recv()
             if sample is None:
                 return
+            self.heard += 1
+            self.last_heard = time.monotonic()
             self._seen(sample)
 
     def _seen(self, sample) -> None:
@@ -137,7 +141,8 @@ class Attack:
             else:
                 self._put(rng.choice(keys), which)
 
-    def wait_reports(self, who: set[str], final: bool = False, timeout: float = 60.0) -> None:
+    def wait_reports(self, who: set[str], final: bool = False, timeout: float = 60.0,
+                     logs: Callable[[], str] = str) -> None:
         """Wait until every role in ``who`` has published its rejection counts (proof that it
         is up and counting), or with ``final`` its last ones (sent as it exits); a generous
         bound, only reached when something is wrong."""
@@ -148,8 +153,12 @@ class Attack:
         deadline = time.monotonic() + timeout
         while missing():
             if time.monotonic() > deadline:
-                raise AssertionError(f"no {'final ' if final else ''}rejection report from "
-                                     f"{missing()} within {timeout:g} s")
+                raise AssertionError(
+                    f"no {'final ' if final else ''}rejection report from {missing()} within "
+                    f"{timeout:g} s (the hostile session's thread "
+                    f"{'runs' if self.thread.is_alive() else 'is gone'}, heard {self.heard} "
+                    f"samples, the last {time.monotonic() - self.last_heard:.1f} s ago; last "
+                    f"reports: { {w: self.reports.get(w) for w in missing()} })\n{logs()}")
             time.sleep(0.05)
 
     def close(self) -> None:
@@ -191,10 +200,10 @@ def test_every_role_survives_hostile_input_and_results_are_unchanged(auth, procs
         env = procs.start("env", ["env", *common, "--task", "nav", "--task", "cp", "--method",
                                   "resilient", "--episodes", "2", "--concurrency", "2",
                                   "--json"], stdout=subprocess.PIPE)
-        out, _ = env.communicate(timeout=150)
+        out = procs.communicate("env", 150)
         for name in ROLES[:-1]:  # they exit on the environment's stop, final counts sent
             procs.procs[name].wait(timeout=30)
-        attack.wait_reports(REPORTERS, final=True)
+        attack.wait_reports(REPORTERS, final=True, logs=procs.logs)
     finally:
         attack.close()
     assert env.returncode == 0, procs.logs()
@@ -266,10 +275,10 @@ def test_realtime_roles_survive_hostile_input(procs) -> None:
         env = procs.start("env", ["env", *common, "--task", "nav", "--method", "resilient",
                                   "--episodes", "1", "--concurrency", "2", "--clock",
                                   "realtime", "--json"], stdout=subprocess.PIPE)
-        out, _ = env.communicate(timeout=150)
+        out = procs.communicate("env", 150)
         for name in ROLES[:-1]:
             procs.procs[name].wait(timeout=30)
-        attack.wait_reports(REPORTERS, final=True)
+        attack.wait_reports(REPORTERS, final=True, logs=procs.logs)
     finally:
         attack.close()
     assert env.returncode == 0, procs.logs()

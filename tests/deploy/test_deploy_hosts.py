@@ -114,10 +114,7 @@ def test_roles_on_four_hosts_equal_in_process(discovery, procs, expected) -> Non
         env = procs.start("env", ["env", *common, "--task", "nav", "--method", "resilient",
                                   "--episodes", "2", "--json"], prefix=hosts.prefix("envhost"),
                           stdout=subprocess.PIPE)
-        try:
-            out, _ = env.communicate(timeout=120)
-        except subprocess.TimeoutExpired:
-            pytest.fail(f"the run did not finish in 120 s\n{procs.logs()}")
+        out = procs.communicate("env", 120)
         assert env.returncode == 0, procs.logs()
         for name in ["proxy", "coordinator"] + [f"agent{a}" for a in range(4)]:
             assert procs.procs[name].wait(timeout=15) == 0, procs.log(name)

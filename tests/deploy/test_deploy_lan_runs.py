@@ -82,7 +82,7 @@ def test_kept_roles_survive_a_killed_environment_and_serve_the_next_run(procs) -
     for name in NODES:
         assert procs.procs[name].poll() is None, procs.log(name)
     second = _env(procs, "env2", common, 2)  # not kept: the roles exit after it
-    out, _ = second.communicate(timeout=120)
+    out = procs.communicate("env2", 120)
     assert second.returncode == 0, procs.logs()
     assert json.loads(out)["episodes"] == reference("nav", "resilient",
                                                     ChannelSettings(loss=0.3), 2)
@@ -103,7 +103,7 @@ def test_two_environments_on_one_run_never_give_other_results(procs) -> None:
                     stdout=subprocess.PIPE)
     outs = {}
     for name, p, seed in (("envA", a, 42), ("envB", b, 7)):
-        out, _ = p.communicate(timeout=120)
+        out = procs.communicate(name, 120)
         outs[name] = (p.returncode, out, seed)
     for name, (code, out, seed) in outs.items():
         if code == 0:
