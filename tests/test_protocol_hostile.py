@@ -85,3 +85,25 @@ def test_the_ledger_counts_by_the_kind_given_whatever_the_reason_says() -> None:
     ledger.add("anything", kind_of(ProtocolError("x", RejectKind.WRONG_STEP)))
     assert ledger.counts == {"replay": 1, "bad_body": 1, "wrong_step": 1}
     assert ledger.total == 3 and ledger.report()["last"]["replay"].startswith("a message")
+
+
+@pytest.mark.parametrize("prefix", ["", "agentcomm/r/"])
+def test_a_spoofed_message_never_comes_from_its_keys_own_source(prefix: str) -> None:
+    """Short keys (``tx/0``, as the deploy test names them) and full ones alike: a "spoofed"
+    copy on ``tx/K`` or action on ``act/K`` is from another node than K, and spoofed control
+    is never from the environment or the proxy.  Were it from K, an unauthenticated run would
+    have to take it as genuine (it did: an END_OF_STEP of the coordinator for step 0 on
+    ``tx/coordinator``, ahead of the real one, emptied an episode)."""
+    from agentcomm.wire import Header
+    fuzz = Fuzzer(seed=11, episodes_in_flight=lambda: (0, 1))
+    for key, node in (("tx/0", 0), ("tx/1", 1), ("tx/coordinator", COORDINATOR),
+                      ("act/1", 1), ("obs/0", 0), ("ctl/start", ENVIRONMENT),
+                      ("ctl/rejected/agent/0", 0)):
+        for _ in range(60):
+            _, payload = fuzz.message(prefix + key, node, "_spoofed")
+            header = Header.unpack(payload)
+            if key.startswith(("tx/", "act/")):
+                assert header.sender != node, (key, header)
+                assert (header.kind is Kind.DATA) == key.startswith("tx/"), (key, header)
+            else:
+                assert header.sender not in (ENVIRONMENT, 0xFFFF), (key, header)

@@ -43,6 +43,16 @@ def raw_header(kind: int = int(Kind.CONTROL), sender: int = ENVIRONMENT, receive
                         episode, body_len)
 
 
+def family(key: str) -> str:
+    """The family of a run's key, ``tx`` for ``tx/0`` as for ``agentcomm/RUN/tx/0``: the
+    segment before the node.  (Matching ``"/tx/" in key`` missed the short keys the deploy
+    test uses, so its "spoofed" tx messages were control messages from a sender drawn among
+    0, 1 and the coordinator, which on ``tx/0``, ``tx/1`` and ``tx/coordinator`` is the key's
+    own node: a well-formed END_OF_STEP that an unauthenticated run must take as genuine.)"""
+    parts = key.split("/")
+    return parts[-2] if len(parts) >= 2 else ""
+
+
 def nested(depth: int) -> bytes:
     """msgpack of a map nested ``depth`` deep (without recursion in Python)."""
     return b"\x81\xa1k" * (depth - 1) + b"\x80"
@@ -115,7 +125,7 @@ class Fuzzer:
 
     def _wrong_episode(self, key, node):
         ep = 4_000_000_000 - self.rng.randrange(1000)
-        if "/rx/" in key or "/tx/" in key:
+        if family(key) in ("rx", "tx"):
             return "wrong_episode", encode_data(sender=0, receiver=1, stamp=0, seq=0, copy=0,
                                                 episode=ep, values=[0.5] * 4,
                                                 encoding=Encoding.F32)
@@ -128,17 +138,18 @@ class Fuzzer:
         from a node that has no link to K (K itself, or an id no task uses), and control or
         observations from a node other than their only source (environment, proxy)."""
         ep = self.rng.choice(list(self.episodes_in_flight()) or [0])
-        if "/tx/" in key or "/act/" in key:
+        fam = family(key)
+        if fam in ("tx", "act"):
             liar = self.rng.choice([n for n in (0, 1, 2, 3, COORDINATOR) if n != node])
-        elif "/rx/" in key:
+        elif fam == "rx":
             liar = self.rng.choice([node, 200, 249])
         else:
             liar = self.rng.choice([0, 1, COORDINATOR])
-        if "/tx/" in key or "/rx/" in key:
+        if fam in ("tx", "rx"):
             return "spoofed_sender", encode_data(sender=liar, receiver=node if node < 250
                                                  else 0, stamp=0, seq=0, copy=0, episode=ep,
                                                  values=[1.0] * 8, encoding=Encoding.F32)
-        if "/act/" in key:
+        if fam == "act":
             return "spoofed_sender", encode_control(Kind.CONTROL, sender=liar, receiver=0,
                                                     stamp=0, episode=ep, body={"t": 0})
         kind = Kind.END_OF_STEP if self.rng.random() < 0.5 else Kind.CONTROL
