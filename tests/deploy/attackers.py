@@ -41,6 +41,7 @@ import time
 
 import numpy as np
 import zenoh
+from deploy_helpers import drain
 
 from agentcomm.protocol.auth import RoleKeys, derive_role_keys, new_master, roster
 from agentcomm.protocol.lockstep import EpisodeSpec, control
@@ -88,10 +89,7 @@ class Attacker:
     # -- what the attacker learns -----------------------------------------------------------
     def listen(self) -> None:
         """Take what the ring buffer holds (the oldest samples are gone if it filled)."""
-        for _ in range(4096):
-            sample = self.heard.try_recv()
-            if sample is None:
-                return
+        for sample in drain(self.heard):
             self._seen(sample)
 
     def _seen(self, sample) -> None:

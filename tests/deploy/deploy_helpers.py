@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 from agentcomm.bench.conditions import BenchSettings
@@ -70,6 +71,16 @@ def wait_no_orphans(runs: set[str], seconds: float = 5.0) -> list[tuple[int, str
     return left
 
 
+def drain(sub, limit: int = 4096) -> Iterator:
+    """The samples a ring-buffer subscriber holds now, oldest first, at most ``limit`` (the
+    hostile sessions read the run this way from their own thread: see attackers.py)."""
+    for _ in range(limit):
+        sample = sub.try_recv()
+        if sample is None:
+            return
+        yield sample
+
+
 class Procs:
     """Processes started by a test, each in its own session (process group), with its stderr
     in a log file; ``close()`` (also on errors) kills whatever is still running."""
@@ -124,7 +135,7 @@ class Procs:
     def where_stuck(self) -> str:
         """Stacks of the test's role processes (``kill -USR1``: agentcomm's stack dump),
         of this process's threads, and the ends of the logs: what a hung run leaves to
-        read in CI, where nothing else of it is kept."""
+        read in CI, where nothing else of it is kept.  The processes are ended on the way."""
         import faulthandler
         import glob
         import tempfile
@@ -132,7 +143,10 @@ class Procs:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGCONT)
                 os.kill(pid, signal.SIGUSR1)
-        time.sleep(1.0)  # the dumps are written by the processes' own signal handlers
+        # faulthandler writes a dump inside the SIGUSR1 handler, before a later SIGTERM is
+        # handled: once every process of the runs is gone, every dump is in its log.
+        self.close()
+        wait_no_orphans(self.runs)
         with tempfile.TemporaryFile("w+") as fh:
             faulthandler.dump_traceback(fh, all_threads=True)
             fh.seek(0)

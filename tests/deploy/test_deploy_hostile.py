@@ -25,6 +25,7 @@ import pytest
 import zenoh
 from deploy_helpers import (
     AGENTCOMM,
+    drain,
     free_port,
     messages_of,
     reference,
@@ -81,10 +82,7 @@ class Attack:
 
     def listen(self) -> None:
         """Learn from what the ring buffer holds (its oldest samples are gone if it filled)."""
-        for _ in range(4096):
-            sample = self.sub.try_recv()
-            if sample is None:
-                return
+        for sample in drain(self.sub):
             self.heard += 1
             self.last_heard = time.monotonic()
             self._seen(sample)
