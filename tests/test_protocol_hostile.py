@@ -7,7 +7,15 @@ import pytest
 from fuzzer import Fuzzer
 
 from agentcomm.protocol.framing import is_frame, unpack_frame
-from agentcomm.protocol.hostile import RejectLedger, check_stop, kind_of
+from agentcomm.protocol.hostile import (
+    RejectLedger,
+    ack_problem,
+    check_final_report,
+    check_stop,
+    final_ack,
+    kind_of,
+    rejection_report,
+)
 from agentcomm.protocol.lockstep import ProtocolError
 from agentcomm.wire import (
     COORDINATOR,
@@ -107,3 +115,61 @@ def test_a_spoofed_message_never_comes_from_its_keys_own_source(prefix: str) -> 
                 assert (header.kind is Kind.DATA) == key.startswith("tx/"), (key, header)
             else:
                 assert header.sender not in (ENVIRONMENT, 0xFFFF), (key, header)
+
+
+def _final(role: str, ident: str, kinds: dict[RejectKind, int], final: bool = True) -> bytes:
+    ledger = RejectLedger()
+    for kind, n in kinds.items():
+        for _ in range(n):
+            ledger.add("x", kind)
+    return rejection_report(role, ident, 4321, ledger, final=final)
+
+
+def test_the_recorder_takes_a_final_report_only_from_the_role_its_key_names() -> None:
+    report = _final("agent", "2", {RejectKind.REPLAY: 3, RejectKind.BAD_TAG: 1})
+    role, ident, body = check_final_report("ctl/rejected/agent/2", report)
+    assert (role, ident, body["total"], body["final"]) == ("agent", "2", 4, True)
+    # Another role's report on this key, a report that is not the final one, a key that
+    # is not a report's, and no report at all: each refused with its kind.
+    with pytest.raises(ProtocolError) as e:
+        check_final_report("ctl/rejected/agent/3", report)
+    assert e.value.kind is RejectKind.SPOOFED_SENDER
+    with pytest.raises(ProtocolError) as e:
+        check_final_report("ctl/rejected/agent/2", _final("agent", "2", {}, final=False))
+    assert e.value.kind is RejectKind.BAD_BODY
+    with pytest.raises(ProtocolError):
+        check_final_report("ctl/rejected/**", report)
+    with pytest.raises(WireError):
+        check_final_report("ctl/rejected/agent/2", b"AC\x01garbage")
+
+
+def test_an_acknowledgement_must_name_the_role_and_its_total() -> None:
+    ack = final_ack("coordinator", "coordinator", 7)
+    assert ack_problem(ack, "coordinator", "coordinator", 7) is None
+    assert "total 7, not coordinator coordinator 8" in ack_problem(ack, "coordinator",
+                                                                   "coordinator", 8)
+    assert "agent" in ack_problem(ack, "agent", "0", 7)
+    # A report echoed back is not an acknowledgement, nor are bytes that do not decode.
+    assert "not the recorder's" in ack_problem(_final("coordinator", "coordinator", {}),
+                                               "coordinator", "coordinator", 0)
+    assert "malformed" in ack_problem(b"\x00" * 8, "coordinator", "coordinator", 7)
+
+
+def test_a_roles_final_counts_stand_over_a_later_copy_of_an_earlier_report() -> None:
+    from agentcomm.record.rejections import last_counts
+
+    def body(message: bytes) -> dict:
+        return decode_control(message)[1]
+
+    early = body(_final("agent", "0", {RejectKind.REPLAY: 2}, final=False))
+    final = body(_final("agent", "0", {RejectKind.REPLAY: 2}))
+    later = body(_final("agent", "1", {RejectKind.REPLAY: 5}, final=False))
+    got = last_counts([early, final, early, {"role": "agent", "id": "0", "total": "x"},
+                       later, {"no": "report"}])
+    assert got["agent 0"]["final"] and got["agent 0"]["total"] == 2
+    assert got["agent 1"] == {"total": 5, "final": False, "counts": {"replay": 5},
+                              "last": {"replay": "x"}}
+    assert set(got) == {"agent 0", "agent 1"}
+    # A higher count is newer, final or not (a role's counts only grow).
+    more = body(_final("agent", "0", {RejectKind.REPLAY: 3}, final=False))
+    assert last_counts([final, more])["agent 0"]["total"] == 3

@@ -230,11 +230,13 @@ def info(path: File, as_json: Json = False) -> None:
     out.print(t)
     if doc["rejections"]:
         t = Table(title="rejected messages (hostile or malformed input, by role and kind)")
-        for c in ("role", "total", "by kind"):
+        for c in ("role", "total", "final", "by kind"):
             t.add_column(c, justify="right" if c == "total" else "left")
         for who, r in doc["rejections"].items():
-            t.add_row(who, str(r["total"]), escape(", ".join(
-                f"{k} {n}" for k, n in sorted(r["counts"].items(), key=lambda kv: -kv[1]))))
+            # Without its final report a role's counts stop at its last periodic one.
+            kinds = sorted(r["counts"].items(), key=lambda kv: -kv[1])
+            t.add_row(who, str(r["total"]), "yes" if r.get("final") else "[yellow]no[/]",
+                      escape(", ".join(f"{k} {n}" for k, n in kinds)))
         out.print(t)
 
 

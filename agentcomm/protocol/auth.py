@@ -180,6 +180,9 @@ def route(suffix: str) -> Route:
             return Route("proxy", ("env",))
         if what == "decisions" and len(parts) == 3:  # a node's decisions, for the recorder
             return Route(_name_label(parts[2]), ("proxy",))
+        if what == "rejected" and len(parts) == 5 and parts[4] == "ack":
+            # The recorder's acknowledgement of a role's final counts (a reply's suffix).
+            return Route("proxy", (role_label(parts[2], parts[3]),))
         if what in ("rejected", "config") and len(parts) == 4:
             label = role_label(parts[2], parts[3])
             # Rejection counts go to the recorder (the proxy) and to whoever supervises.

@@ -27,6 +27,7 @@ from agentcomm.wire import (
     Kind,
     RejectKind,
     WireError,
+    decode_control,
     encode_control,
 )
 
@@ -129,6 +130,48 @@ def rejection_report(role: str, ident: str, pid: int, ledger: RejectLedger,
     body = {"role": role, "id": ident, "pid": pid, "final": final, **ledger.report()}
     return encode_control(Kind.CONTROL, sender=node_of_role(role, ident), receiver=0xFFFF,
                           stamp=0, episode=0, body=body)
+
+
+def check_final_report(suffix: str, message: bytes) -> tuple[str, str, dict]:
+    """``(role, id, body)`` of a final rejection report handed to the recorder as a query on
+    ``ctl/rejected/<role>/<id>`` (``suffix``, below ``agentcomm/<run>/``); raises WireError or
+    ProtocolError unless it is a well-formed final report of the role its key names."""
+    parts = suffix.split("/")
+    if len(parts) != 4 or parts[:2] != ["ctl", "rejected"]:
+        raise ProtocolError(f"final report asked on {suffix!r}, expected "
+                            "ctl/rejected/<role>/<id>", RejectKind.OTHER)
+    role, ident = parts[2], parts[3]
+    header, body = decode_control(message)
+    if (str(body.get("role")), str(body.get("id"))) != (role, ident) or \
+            header.sender != node_of_role(role, ident):
+        raise ProtocolError(f"report of {body.get('role')} {body.get('id')} (node "
+                            f"{header.sender}) asked on {suffix}", RejectKind.SPOOFED_SENDER)
+    if body.get("final") is not True or not isinstance(body.get("total"), int):
+        raise ProtocolError(f"report on {suffix} is not a final report with a total",
+                            RejectKind.BAD_BODY)
+    return role, ident, body
+
+
+def final_ack(role: str, ident: str, total: int) -> bytes:
+    """The recorder's reply to a final report: it is in the recording, with ``total``."""
+    return encode_control(Kind.CONTROL, sender=PROXY, receiver=node_of_role(role, ident),
+                          stamp=0, episode=0,
+                          body={"ack": "final", "role": role, "id": ident, "total": total})
+
+
+def ack_problem(message: bytes, role: str, ident: str, total: int) -> str | None:
+    """Why a reply does not acknowledge ``role`` ``ident``'s final report of ``total``
+    rejections (None: it does)."""
+    try:
+        header, body = decode_control(message)
+    except WireError as exc:
+        return f"malformed acknowledgement: {exc}"
+    if header.sender != PROXY or body.get("ack") != "final":
+        return f"not the recorder's acknowledgement (node {header.sender}, {body.get('ack')!r})"
+    got = (str(body.get("role")), str(body.get("id")), body.get("total"))
+    if got != (role, ident, total):
+        return f"acknowledges {got[0]} {got[1]} with total {got[2]}, not {role} {ident} {total}"
+    return None
 
 
 def reject_unstarted(rt, early: dict[int, list]) -> int:

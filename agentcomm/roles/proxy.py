@@ -28,7 +28,13 @@ from agentcomm.protocol.admission import PlanGate
 from agentcomm.protocol.batch import BatchMember, ProxyBatch, RowResult, batch_key
 from agentcomm.protocol.decisions import report_fields, report_rows, unpack_report
 from agentcomm.protocol.hooks import NullObserver, ProxyObserver
-from agentcomm.protocol.hostile import SequenceGuard, reject_unstarted, rejection_report
+from agentcomm.protocol.hostile import (
+    SequenceGuard,
+    check_final_report,
+    final_ack,
+    reject_unstarted,
+    rejection_report,
+)
 from agentcomm.protocol.live import LiveControl, parse_request
 from agentcomm.protocol.lockstep import (
     PROXY,
@@ -59,6 +65,9 @@ from agentcomm.wire import (
 MAX_EARLY = 100_000
 #: Longest wait at the run's end for decision reports still on their way (issue 12).
 DRAIN_S = 5.0
+#: How long the proxy waits after the stop for the other roles to exit (and hand over
+#: their final rejection counts).
+FINALS_S = 5.0
 
 
 class Proxy:
@@ -78,6 +87,7 @@ class Proxy:
         self.gate = PlanGate(MAX_EARLY)  # issue 10: starts only of the published plan
         self.digests: dict[int, str] = {}
         self.acks: dict[int, dict[str, str]] = {}  # episode -> sender -> acknowledged digest
+        self.last_report: dict[str, bytes] = {}  # key -> the rejection report recorded last
         self.live = LiveControl()  # live changes of the channel (agentcomm ctl; issue 13)
         self.template: ChannelSettings | None = self.claimed  # the last episode's channel
         # Issue 12: the nodes' decision reports, when the observer wants them.
@@ -483,8 +493,38 @@ class Proxy:
         except WireError as exc:
             self.rt.reject_error(f"bad rejection report on {key}", exc)
             return
+        self._record_report(key, payload, body)
+
+    def on_final(self, key: str, payload: bytes) -> bytes:
+        """A role's final counts, asked as a query on its ``ctl/rejected/<role>/<id>`` (tags
+        checked): recorded, then acknowledged with the total, so the role knows they are in
+        (raises WireError or ProtocolError for a query that is no such report)."""
+        role, ident, body = check_final_report(key[len(self.keys.base) + 1:], payload)
+        self._record_report(key, payload, body)
+        return final_ack(role, ident, body["total"])
+
+    def _record_report(self, key: str, payload: bytes, body: dict[str, Any]) -> None:
+        # A final report comes both published and asked: the same bytes are recorded once.
+        if self.last_report.get(key) == payload:
+            return
+        self.last_report[key] = payload
         self.observer.on_raw(key, payload)
         self.observer.on_rejections(str(body.get("role")), str(body.get("id")), body)
+
+    async def await_finals(self, timeout: float) -> None:
+        """After the stop: keep answering final reports while any other role of the run is
+        still up (its liveliness token), at most ``timeout`` s, so that the counts a role
+        hands over as it exits reach the recording before it closes."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout
+        up = await self.rt.roles_up(min(timeout, 1.0))
+        while up and loop.time() < deadline:
+            await asyncio.sleep(0.05)
+            up = await self.rt.roles_up(min(timeout, 1.0))
+        if up:
+            log(self.rt.config.label, f"{', '.join(up)} still up {timeout:g} s after the stop: "
+                "final rejection counts they send later are not in the recording",
+                logging.WARNING)
 
     def on_decisions(self, key: str, payload: bytes) -> None:
         """A node's decisions of some steps (``ctl/decisions/<node>``, issue 12): into the
@@ -626,11 +666,12 @@ async def run(config: RoleConfig, observer: ProxyObserver | None = None) -> int:
             rt.subscribe(rt.keys.ctl("end"), p.on_end)
             rt.subscribe_frames(rt.keys.tx_all, p.on_tx_frame)
             rt.subscribe(rt.keys.ctl("rejected/**"), p.on_rejected)
+            rt.answer(rt.keys.ctl("rejected/*/*"), lambda suffix: suffix + "/ack", p.on_final)
             if observer.wants_truth:
                 rt.subscribe(rt.keys.ctl("truth"), p.on_truth)
             if observer.wants_results:
                 rt.subscribe(rt.keys.ctl("result"), p.on_result)
-            rt.answer(rt.keys.ctl("channel"), "ctl/channel/reply", p.on_control)
+            rt.answer(rt.keys.ctl("channel"), "ctl/channel/reply", lambda _, m: p.on_control(m))
             if p.wants_decisions:
                 rt.subscribe(rt.keys.decisions_all, p.on_decisions)
             rt.announce()
@@ -638,10 +679,12 @@ async def run(config: RoleConfig, observer: ProxyObserver | None = None) -> int:
             await rt.stop.wait()
             if p.wants_decisions and rt.error is None and not rt.interrupted:
                 await p.drain_reports(min(config.timeout, DRAIN_S))
+            if rt.error is None and not rt.interrupted:
+                await p.await_finals(min(config.timeout, FINALS_S))
             reject_unstarted(rt, p.early)  # wrong episode ids are rejections too
             if rt.rejections.total:  # the final counts into the recording, before it closes
                 p.on_rejected(rt.keys.ctl("rejected/proxy/proxy"), rejection_report(
-                    "proxy", "proxy", os.getpid(), rt.rejections))
+                    "proxy", "proxy", os.getpid(), rt.rejections, final=True))
             if rt.error is not None:
                 log(config.label, f"error: {rt.error}", logging.ERROR)
                 return 1

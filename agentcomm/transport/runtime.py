@@ -31,6 +31,7 @@ import zenoh
 
 from agentcomm.protocol.auth import AuthError, RoleKeys
 from agentcomm.protocol.framing import for_receiver, is_frame, pack_frame, unpack_frame
+from agentcomm.protocol.lockstep import ProtocolError
 from agentcomm.protocol.text import printable
 from agentcomm.transport.bridge import Bridge, Inbox
 from agentcomm.transport.keys import Keys
@@ -45,6 +46,9 @@ from agentcomm.transport.session import (
 from agentcomm.wire import AUTH_VERSION, Kind, RejectKind, WireError, decode_control
 
 DEFAULT_TIMEOUT = 30.0
+#: How a role hands its final rejection counts to the recorder: tries, and seconds each.
+FINAL_TRIES = 3
+FINAL_ACK_S = 1.0
 
 
 class RoleFailure(RuntimeError):
@@ -216,6 +220,17 @@ class Runtime:
             return exc
         return None
 
+    def check_error_as(self, key: str, suffix: str, message: bytes) -> WireError | None:
+        """:meth:`check_error` for a reply on ``key`` whose tags were made for ``suffix`` (an
+        acknowledgement is tagged as ``<suffix of key>/ack``, not as the key asked)."""
+        if self.auth is None:
+            return self.check_error(key, message)
+        try:
+            self.auth.open(key, suffix, message)
+        except WireError as exc:
+            return exc
+        return None
+
     def check(self, key: str, message: bytes) -> str | None:
         """Why ``message`` on ``key`` must be rejected (None: take it); see :meth:`check_error`."""
         refused = self.check_error(key, message)
@@ -263,9 +278,8 @@ class Runtime:
         for t in self._tasks:
             t.cancel()
         if self.rejections.total and self.session is not None:
-            try:  # the final counts, best effort; a role that could not send them says why
-                self.publish_rejections(final=True)
-                self.flush()  # now: the session closes before the loop would run it
+            try:  # the final counts; a role that could not hand them over says why
+                await self._send_final_rejections()
             except Exception as exc:  # noqa: BLE001 - exiting anyway; the log keeps the cause
                 log(self.config.label, f"final rejection counts not sent: "
                                        f"{type(exc).__name__}: {exc}", logging.WARNING)
@@ -288,7 +302,6 @@ class Runtime:
 
     def _on_stop(self, key: str, payload: bytes) -> None:
         from agentcomm.protocol.hostile import check_stop
-        from agentcomm.protocol.lockstep import ProtocolError
         try:
             check_stop(payload)  # garbage on ctl/stop must not stop anyone
         except (WireError, ProtocolError) as exc:
@@ -357,31 +370,42 @@ class Runtime:
                     self.reject_error(f"{key} (on {k})", refused)
         return addressed
 
-    def answer(self, key: str, reply_suffix: str, handler: Callable[[bytes], bytes]) -> None:
-        """Answer Zenoh queries on ``key`` on the loop: ``handler(message)`` gets the query's
-        payload once its tags check out and returns the reply (a CONTROL message), sealed
-        here for the asker as ``reply_suffix`` (agentcomm.protocol.auth.route).  A query that
-        does not check out is rejected (counted by kind) and answered with an error reply
-        saying why, so the asker does not wait for a timeout."""
+    def answer(self, key: str, reply_suffix: str | Callable[[str], str],
+               handler: Callable[[str, bytes], bytes]) -> None:
+        """Answer Zenoh queries on ``key`` on the loop: ``handler(asked, message)`` gets the
+        key asked and the query's payload once its tags check out, and returns the reply (a
+        CONTROL message), sealed here for the asker as ``reply_suffix`` (or the suffix that
+        ``reply_suffix(asked suffix)`` names; agentcomm.protocol.auth.route).  The key asked is
+        the query's own (``key`` may be a wildcard): its route says who may sign the query.
+        A query that does not check out is rejected (counted by kind) and answered with an
+        error reply saying why, so the asker does not wait for a timeout."""
         loop = self.loop
 
         def on_query(query: zenoh.Query) -> None:  # Zenoh's thread: hand it to the loop
             payload = query.payload.to_bytes() if query.payload is not None else b""
-            loop.call_soon_threadsafe(self._answer, query, key, reply_suffix, payload, handler)
+            loop.call_soon_threadsafe(self._answer, query, str(query.key_expr), reply_suffix,
+                                      payload, handler)
 
         self._declared.append(self.session.declare_queryable(key, on_query))
 
-    def _answer(self, query: zenoh.Query, key: str, reply_suffix: str, payload: bytes,
-                handler: Callable[[bytes], bytes]) -> None:
+    def _answer(self, query: zenoh.Query, key: str, reply_suffix: str | Callable[[str], str],
+                payload: bytes, handler: Callable[[str, bytes], bytes]) -> None:
         try:
             refused = self.check_error(key, payload)
             if refused is not None:
                 self.reject_error(f"{key} (query)", refused)
                 query.reply_err(f"refused: {refused}".encode())
                 return
-            reply = handler(payload)
+            try:
+                reply = handler(key, payload)
+            except (WireError, ProtocolError) as exc:  # a query that checks out but is wrong
+                self.reject_error(f"{key} (query)", exc)
+                query.reply_err(f"refused: {exc}".encode())
+                return
             if self.auth is not None:
-                reply = self.auth.seal(key, reply_suffix, reply)
+                suffix = (reply_suffix if isinstance(reply_suffix, str)
+                          else reply_suffix(key[len(self._base):]))
+                reply = self.auth.seal(key, suffix, reply)
             query.reply(key, reply)
         except zenoh.ZError as exc:  # the asker gave up (its timeout): nothing to answer
             log(self.config.label, f"could not answer a query on {key}: {exc}", logging.DEBUG)
@@ -465,6 +489,18 @@ class Runtime:
         for why, kind in bad:
             self.reject(why, kind)
         return out
+
+    async def roles_up(self, timeout: float) -> list[str]:
+        """The environment, coordinator and agents of this run whose liveliness tokens are
+        up now ("agent 2"), sorted; the query runs in a thread, at most ``timeout`` s."""
+        def ask() -> list[str]:
+            out = set()
+            for reply in self.session.liveliness().get(self.keys.alive_all, timeout=timeout):
+                parsed = self.keys.parse_alive(str(reply.ok.key_expr)) if reply.ok else None
+                if parsed is not None and parsed[0] in ("env", "coordinator", "agent"):
+                    out.add(f"{parsed[0]} {parsed[1]}")
+            return sorted(out)
+        return await self.loop.run_in_executor(None, ask)
 
     async def confirm_alive(self, role: str, ident: str, token: str,
                             timeout: float | None = None) -> bool:
@@ -590,6 +626,48 @@ class Runtime:
         c = self.config
         self.put(self.keys.ctl(f"rejected/{c.role}/{c.ident}"),
                  rejection_report(c.role, c.ident, os.getpid(), self.rejections, final))
+
+    async def _send_final_rejections(self) -> None:
+        """The last counts, as the role exits: published for whoever watches, then handed to
+        the recorder (the proxy) as a query that it answers once they are in the recording,
+        asked again if no acknowledgement comes.  A put made right before the session closes
+        was seen lost about once in a hundred runs of the hostile-input test, and a recording
+        must hold every role's last counts (docs/decisions.md, "Acknowledged final counts")."""
+        from agentcomm.protocol.hostile import ack_problem, rejection_report
+        c = self.config
+        key = self.keys.ctl(f"rejected/{c.role}/{c.ident}")
+        total = self.rejections.total
+        report = rejection_report(c.role, c.ident, os.getpid(), self.rejections, final=True)
+        self.put(key, report)
+        self.flush()  # now: the session closes before the loop would run it
+        if c.role in ("proxy", "up") or self.interrupted:
+            # The recorder writes its own; `up` outlives the recorder by design; a signal
+            # asks for a prompt exit.
+            return
+        sealed, why = self.seal(key, report), "no answer"
+        for _ in range(FINAL_TRIES):
+            replies = await self.loop.run_in_executor(None, self._ask, key, sealed, FINAL_ACK_S)
+            problems = []
+            for ok, data in replies:
+                if not ok:
+                    problems.append(f"refused: {printable(data.decode(errors='replace'), 200)}")
+                    continue
+                refused = self.check_error_as(key, key[len(self._base):] + "/ack", data)
+                problem = str(refused) if refused else ack_problem(data, c.role, c.ident, total)
+                if problem is None:
+                    return
+                problems.append(problem)
+            why = "; ".join(problems) or "no recorder answered"
+        log(c.label, f"the recorder did not acknowledge the final rejection counts ({total}) "
+                     f"in {FINAL_TRIES} tries of {FINAL_ACK_S:g} s: {why}", logging.WARNING)
+
+    def _ask(self, key: str, payload: bytes, timeout: float) -> list[tuple[bool, bytes]]:
+        """Every reply to a query on ``key`` with ``payload``, as (ok, bytes); blocks up to
+        ``timeout`` (run in a thread)."""
+        replies = self.session.get(key, payload=payload, target=zenoh.QueryTarget.ALL,
+                                   consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout)
+        return [(True, r.ok.payload.to_bytes()) if r.ok is not None
+                else (False, r.err.payload.to_bytes()) for r in replies]
 
     async def _report_rejections(self) -> None:
         while True:

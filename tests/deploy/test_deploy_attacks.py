@@ -28,7 +28,7 @@ from agentcomm.settings import ChannelSettings
 pytestmark = pytest.mark.net
 
 UP = ["--task", "nav", "--method", "resilient", "--loss", "0.3", "--episodes", "3",
-      "--concurrency", "2", "--no-record", "--json", "--timeout", "20"]
+      "--concurrency", "2", "--json", "--timeout", "20"]
 
 
 def _attacked_up(procs, tmp_path, keys: RoleKeys | None, up_args: list[str],
@@ -36,6 +36,8 @@ def _attacked_up(procs, tmp_path, keys: RoleKeys | None, up_args: list[str],
     port = free_port()
     ep = f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}"
     run = procs.run_id("atk")
+    if "--record" not in up_args:
+        up_args = [*up_args, "--no-record"]
     up = procs.start("up", ["up", "--run", run, "--listen", ep, *UP, *up_args],
                      stdout=subprocess.PIPE, env=env)
     wait_port(port)
@@ -89,9 +91,18 @@ def test_attacks_on_the_secured_setup_change_nothing(procs, tmp_path) -> None:
                         "--agents", "4"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     stolen = RoleKeys.from_json((d / "agent-1.run.key").read_text(), want="agent-1")
+    rec = tmp_path / "secured.mcap"
     up, out, attacker = _attacked_up(procs, tmp_path, stolen,
-                                     ["--zenoh-config", str(d / "up.json5")],
+                                     ["--zenoh-config", str(d / "up.json5"), "--record",
+                                      str(rec)],
                                      {"AGENTCOMM_RUN_KEY": ""}, secure=d)
     # The ACL drops most forgeries at the router; agent 1's own keys (tx/1, act/1) are the
     # only ones its forgeries reach roles on, and those are rejected for their tags.
     _check(up, out, attacker, procs, need_bad_tag=False)
+    # The roles that refused something handed their final counts to the recorder through
+    # the ACL (a query and its reply) as they exited.
+    info = subprocess.run([sys.executable, "-m", "agentcomm.cli", "info", str(rec), "--json"],
+                          capture_output=True, text=True, timeout=60)
+    assert info.returncode == 0, info.stderr
+    recorded = json.loads(info.stdout)["rejections"]
+    assert recorded and all(r["final"] for r in recorded.values()), recorded

@@ -19,7 +19,6 @@ import os
 import subprocess
 import threading
 import time
-from collections.abc import Callable
 
 import pytest
 import zenoh
@@ -139,24 +138,17 @@ class Attack:
             else:
                 self._put(rng.choice(keys), which)
 
-    def wait_reports(self, who: set[str], final: bool = False, timeout: float = 60.0,
-                     logs: Callable[[], str] = str) -> None:
+    def wait_reports(self, who: set[str], timeout: float = 60.0) -> None:
         """Wait until every role in ``who`` has published its rejection counts (proof that it
-        is up and counting), or with ``final`` its last ones (sent as it exits); a generous
-        bound, only reached when something is wrong."""
-        def missing() -> list[str]:
-            return sorted(w for w in who if w not in self.reports
-                          or (final and not self.reports[w].get("final")))
-
+        is up and counting); a generous bound, only reached when something is wrong."""
         deadline = time.monotonic() + timeout
-        while missing():
+        while missing := sorted(w for w in who if w not in self.reports):
             if time.monotonic() > deadline:
                 raise AssertionError(
-                    f"no {'final ' if final else ''}rejection report from {missing()} within "
-                    f"{timeout:g} s (the hostile session's thread "
-                    f"{'runs' if self.thread.is_alive() else 'is gone'}, heard {self.heard} "
-                    f"samples, the last {time.monotonic() - self.last_heard:.1f} s ago; last "
-                    f"reports: { {w: self.reports.get(w) for w in missing()} })\n{logs()}")
+                    f"no rejection report from {missing} within {timeout:g} s (the hostile "
+                    f"session's thread {'runs' if self.thread.is_alive() else 'is gone'}, heard "
+                    f"{self.heard} samples, the last "
+                    f"{time.monotonic() - self.last_heard:.1f} s ago)")
             time.sleep(0.05)
 
     def close(self) -> None:
@@ -167,6 +159,23 @@ class Attack:
             p.undeclare()
         self.sub.undeclare()
         self.session.close()
+
+
+def recorded_finals(rec, procs) -> dict[str, dict]:
+    """The rejection counts in recording ``rec`` (``agentcomm info --json``), after checking
+    that they are every role's final ones: each role hands them to the proxy as it exits and
+    waits for the proxy's acknowledgement, so none may be missing."""
+    info = subprocess.run(AGENTCOMM + ["info", str(rec), "--json"], capture_output=True,
+                          text=True, timeout=60)
+    assert info.returncode == 0, info.stderr
+    recorded = json.loads(info.stdout)["rejections"]
+    assert set(recorded) == REPORTERS, (sorted(recorded), procs.logs())
+    not_final = sorted(w for w, r in recorded.items() if not r["final"])
+    assert not not_final, (not_final, procs.logs())
+    # And by the acknowledged hand-over, not by the published copy alone.
+    for name in ROLES:
+        assert "did not acknowledge" not in procs.log(name), procs.log(name)
+    return recorded
 
 
 @pytest.mark.parametrize("auth", ["run-key", "insecure"])
@@ -199,9 +208,8 @@ def test_every_role_survives_hostile_input_and_results_are_unchanged(auth, procs
                                   "resilient", "--episodes", "2", "--concurrency", "2",
                                   "--json"], stdout=subprocess.PIPE)
         out = procs.communicate("env", 150)
-        for name in ROLES[:-1]:  # they exit on the environment's stop, final counts sent
+        for name in ROLES[:-1]:  # they exit on the environment's stop, final counts handed over
             procs.procs[name].wait(timeout=30)
-        attack.wait_reports(REPORTERS, final=True, logs=procs.logs)
     finally:
         attack.close()
     assert env.returncode == 0, procs.logs()
@@ -219,14 +227,20 @@ def test_every_role_survives_hostile_input_and_results_are_unchanged(auth, procs
                  "nested", "msgpack", "bad_kind", "wrong_episode", "spoofed_sender",
                  "replay", "frame", "framed"):
         assert made.get(kind, 0) >= 10, (kind, made)
-    # Counted by kind and published: every role reported, the kinds add up.
+    # Counted by kind and published while the run went on (the roles up before the
+    # environment, at least), the kinds adding up.
     reports = attack.reports
-    assert {"proxy proxy", "coordinator coordinator", "env env",
-            *(f"agent {a}" for a in AGENTS)} <= set(reports), sorted(reports)
-    kinds = set()
+    assert set(reports) >= WAITING, sorted(reports)
     for who, body in reports.items():
         assert body["total"] == sum(body["counts"].values()) > 0, (who, body)
-        kinds |= set(body["counts"])
+    # The recording holds every role's final counts (handed to the proxy and acknowledged
+    # as each role exits), at least what was published before, and opens with info.
+    recorded = recorded_finals(rec, procs)
+    kinds = set()
+    for who, r in recorded.items():
+        assert r["total"] == sum(r["counts"].values()) > 0, (who, r)
+        assert r["total"] >= reports.get(who, {}).get("total", 0), (who, r, reports.get(who))
+        kinds |= set(r["counts"])
     expected = ("truncated", "bad_magic", "bad_version", "length", "oversized", "nested",
                 "msgpack", "spoofed_sender", "replay", "frame")
     if auth == "run-key":  # structure first, then the tag; replays carry genuine tags
@@ -236,23 +250,12 @@ def test_every_role_survives_hostile_input_and_results_are_unchanged(auth, procs
         assert "bad_tag" not in kinds, sorted(kinds)
     for kind in expected:
         assert kind in kinds, (kind, sorted(kinds))
-    # The recording holds the reports and opens with agentcomm info.
-    info = subprocess.run(AGENTCOMM + ["info", str(rec), "--json"], capture_output=True,
-                          text=True, timeout=60)
-    assert info.returncode == 0, info.stderr
-    doc = json.loads(info.stdout)
-    recorded = doc["rejections"]
-    assert "proxy proxy" in recorded and len(recorded) >= 3, (recorded, doc["channels"])
-    for who, r in recorded.items():
-        assert 0 < r["total"] <= reports[who]["total"] or who == "proxy proxy", (who, r)
-    # The proxy's final counts are written before its recorder closes.
-    assert recorded["proxy proxy"]["total"] >= reports["proxy proxy"]["total"]
     table = subprocess.run(AGENTCOMM + ["info", str(rec)], capture_output=True, text=True,
                            timeout=60, env={**os.environ, "COLUMNS": "200"})
     assert "rejected messages" in table.stdout and "proxy proxy" in table.stdout, table.stdout
 
 
-def test_realtime_roles_survive_hostile_input(procs) -> None:
+def test_realtime_roles_survive_hostile_input(procs, tmp_path) -> None:
     """The realtime clock has no per-step sequence (copies are held on timers): the same
     flood must still stop no role and fail no run."""
     port = free_port()
@@ -261,7 +264,9 @@ def test_realtime_roles_survive_hostile_input(procs) -> None:
     wait_port(port)
     run = procs.run_id("fuzzrt")
     common = ["--run", run, "--connect", ep, "--timeout", "20"]
-    procs.start("proxy", ["proxy", *common, "--loss", "0.3", "--latency-ms", "80"])
+    rec = tmp_path / "fuzzrt.mcap"
+    procs.start("proxy", ["proxy", *common, "--loss", "0.3", "--latency-ms", "80", "--record",
+                          str(rec)])
     procs.start("coordinator", ["coordinator", *common])
     for a in AGENTS:
         procs.start(f"agent{a}", ["agent", "--id", a, *common])
@@ -276,7 +281,6 @@ def test_realtime_roles_survive_hostile_input(procs) -> None:
         out = procs.communicate("env", 150)
         for name in ROLES[:-1]:
             procs.procs[name].wait(timeout=30)
-        attack.wait_reports(REPORTERS, final=True, logs=procs.logs)
     finally:
         attack.close()
     assert env.returncode == 0, procs.logs()
@@ -284,5 +288,5 @@ def test_realtime_roles_survive_hostile_input(procs) -> None:
     assert len(doc["episodes"]) == 2
     for name in ROLES[:-1]:
         assert procs.procs[name].wait(timeout=15) == 0, procs.log(name)
-    for who, body in attack.reports.items():  # every role counted what it refused
-        assert body["total"] == sum(body["counts"].values()) > 0, (who, body)
+    for who, r in recorded_finals(rec, procs).items():  # every role counted what it refused
+        assert r["total"] == sum(r["counts"].values()) > 0, (who, r)
