@@ -89,7 +89,13 @@ def test_routes_bind_the_sender() -> None:
     assert route("ctl/rejected/agent/2").signer == "agent-2"
     assert "proxy" in route("ctl/rejected/agent/2").recipients
     assert route("ctl/config/proxy/proxy").recipients == ("env", "up")
-    for bad in ("tx/environment", "alive/agent/0/1/x", "ctl/rejected/x", "foo"):
+    assert route("ctl/rejected/agent/2/ack").signer == "proxy"
+    assert route("ctl/rejected/agent/2/ack").recipients == ("agent-2",)
+    # A key naming no role is one nobody may sign on (an AuthError, refused as a bad tag),
+    # never a ValueError out of a role's check.
+    for bad in ("tx/environment", "alive/agent/0/1/x", "ctl/rejected/x", "foo",
+                "ctl/rejected/foo/bar", "ctl/rejected/*/0", "ctl/rejected/agent/x",
+                "ctl/config/nobody/1", "ctl/rejected/x/y/ack", "ctl/rejected/agent/0/nak"):
         with pytest.raises(AuthError):
             route(bad)
 

@@ -148,6 +148,15 @@ def _name_label(name: str) -> str:
     raise AuthError(f"no role publishes on node {name!r}")
 
 
+def _key_label(role: str, ident: str, suffix: str) -> str:
+    """:func:`role_label` of a role named in a key: a name no role has is a key nobody may
+    publish on (an AuthError, refused like a bad tag), never a ValueError out of a check."""
+    try:
+        return role_label(role, ident)
+    except ValueError:
+        raise AuthError(f"no role {role!r} {ident!r} publishes on {suffix!r}") from None
+
+
 @dataclass(frozen=True)
 class Route:
     """Who must have signed a message on a key, and for whom it is tagged (None: everyone
@@ -182,9 +191,9 @@ def route(suffix: str) -> Route:
             return Route(_name_label(parts[2]), ("proxy",))
         if what == "rejected" and len(parts) == 5 and parts[4] == "ack":
             # The recorder's acknowledgement of a role's final counts (a reply's suffix).
-            return Route("proxy", (role_label(parts[2], parts[3]),))
+            return Route("proxy", (_key_label(parts[2], parts[3], suffix),))
         if what in ("rejected", "config") and len(parts) == 4:
-            label = role_label(parts[2], parts[3])
+            label = _key_label(parts[2], parts[3], suffix)
             # Rejection counts go to the recorder (the proxy) and to whoever supervises.
             return Route(label, ("proxy", "env", "up") if what == "rejected"
                          else ("env", "up"))

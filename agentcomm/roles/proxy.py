@@ -665,7 +665,10 @@ async def run(config: RoleConfig, observer: ProxyObserver | None = None) -> int:
             rt.subscribe(rt.keys.ctl("start"), p.on_start)
             rt.subscribe(rt.keys.ctl("end"), p.on_end)
             rt.subscribe_frames(rt.keys.tx_all, p.on_tx_frame)
-            rt.subscribe(rt.keys.ctl("rejected/**"), p.on_rejected)
+            # Not its own reports: sealed for the others, they would fail its own check and
+            # count as a rejection each, which the next report would publish (it writes its
+            # own counts into the recording at the end).
+            rt.subscribe(rt.keys.ctl("rejected/**"), p.on_rejected, remote_only=True)
             rt.answer(rt.keys.ctl("rejected/*/*"), lambda suffix: suffix + "/ack", p.on_final)
             if observer.wants_truth:
                 rt.subscribe(rt.keys.ctl("truth"), p.on_truth)

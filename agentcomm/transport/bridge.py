@@ -129,8 +129,11 @@ class Bridge:
         finally:
             self.inbox.sent_at = None
 
-    def subscribe(self, session: zenoh.Session, key: str) -> zenoh.Subscriber:
-        return session.declare_subscriber(key, self._direct())
+    def subscribe(self, session: zenoh.Session, key: str,
+                  remote_only: bool = False) -> zenoh.Subscriber:
+        """``remote_only``: not what this session puts itself."""
+        origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
+        return session.declare_subscriber(key, self._direct(), allowed_origin=origin)
 
     def subscribe_liveliness(self, session: zenoh.Session, key: str) -> zenoh.Subscriber:
         self.with_kind = True

@@ -322,11 +322,13 @@ class Runtime:
                 return
 
     # -- messaging ------------------------------------------------------------------------------
-    def subscribe(self, key: str, handler: Callable[[str, bytes], None]) -> Bridge:
+    def subscribe(self, key: str, handler: Callable[[str, bytes], None],
+                  remote_only: bool = False) -> Bridge:
         """Hand every message on ``key`` (frames unpacked) whose tags check out to
-        ``handler(key, message)``; the others are rejected."""
+        ``handler(key, message)``; the others are rejected.  ``remote_only``: not the
+        role's own puts (a role cannot check the tags of what it signed for others)."""
         bridge = Bridge(self.inbox, self._checked(handler), on_error=self.fail)
-        self._declared.append(bridge.subscribe(self.session, key))
+        self._declared.append(bridge.subscribe(self.session, key, remote_only))
         return bridge
 
     def subscribe_frames(self, key: str, handler: Callable[[str, list[bytes]], None]) -> Bridge:
