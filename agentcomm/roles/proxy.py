@@ -88,6 +88,8 @@ class Proxy:
         self.digests: dict[int, str] = {}
         self.acks: dict[int, dict[str, str]] = {}  # episode -> sender -> acknowledged digest
         self.last_report: dict[str, bytes] = {}  # key -> the rejection report recorded last
+        self.roles_up: set[str] = set()  # liveliness keys of the env, coordinator and agents
+        self.roles_changed = asyncio.Event()
         self.live = LiveControl()  # live changes of the channel (agentcomm ctl; issue 13)
         self.template: ChannelSettings | None = self.claimed  # the last episode's channel
         # Issue 12: the nodes' decision reports, when the observer wants them.
@@ -511,17 +513,30 @@ class Proxy:
         self.observer.on_raw(key, payload)
         self.observer.on_rejections(str(body.get("role")), str(body.get("id")), body)
 
+    def on_alive(self, key: str, _payload: bytes, deleted: bool) -> None:
+        """The liveliness tokens of the run's environment, coordinator and agents: who may
+        still hand over final counts (:meth:`await_finals`)."""
+        parsed = self.keys.parse_alive(key)
+        if parsed is None or parsed[0] not in ("env", "coordinator", "agent"):
+            return
+        if deleted:
+            self.roles_up.discard(key)
+        else:
+            self.roles_up.add(key)
+        self.roles_changed.set()
+
     async def await_finals(self, timeout: float) -> None:
         """After the stop: keep answering final reports while any other role of the run is
         still up (its liveliness token), at most ``timeout`` s, so that the counts a role
         hands over as it exits reach the recording before it closes."""
         loop = asyncio.get_running_loop()
         deadline = loop.time() + timeout
-        up = await self.rt.roles_up(min(timeout, 1.0))
-        while up and loop.time() < deadline:
-            await asyncio.sleep(0.05)
-            up = await self.rt.roles_up(min(timeout, 1.0))
-        if up:
+        while self.roles_up and loop.time() < deadline:
+            self.roles_changed.clear()
+            with contextlib.suppress(asyncio.TimeoutError):
+                await asyncio.wait_for(self.roles_changed.wait(), deadline - loop.time())
+        if self.roles_up:
+            up = sorted({" ".join(self.keys.parse_alive(k)[:2]) for k in self.roles_up})
             log(self.rt.config.label, f"{', '.join(up)} still up {timeout:g} s after the stop: "
                 "final rejection counts they send later are not in the recording",
                 logging.WARNING)
@@ -670,6 +685,7 @@ async def run(config: RoleConfig, observer: ProxyObserver | None = None) -> int:
             # own counts into the recording at the end).
             rt.subscribe(rt.keys.ctl("rejected/**"), p.on_rejected, remote_only=True)
             rt.answer(rt.keys.ctl("rejected/*/*"), lambda suffix: suffix + "/ack", p.on_final)
+            rt.subscribe_liveliness(rt.keys.alive_all, p.on_alive)
             if observer.wants_truth:
                 rt.subscribe(rt.keys.ctl("truth"), p.on_truth)
             if observer.wants_results:

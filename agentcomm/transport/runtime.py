@@ -204,9 +204,12 @@ class Runtime:
             return message
         return self.auth.seal(key, key[len(self._base):], message)
 
-    def check_error(self, key: str, message: bytes) -> WireError | None:
+    def check_error(self, key: str, message: bytes,
+                    suffix: str | None = None) -> WireError | None:
         """The error that refuses ``message`` on ``key`` before anyone reads it (None: take
-        it): its tags with a run key; without one (--insecure), only that it has none."""
+        it): its tags with a run key; without one (--insecure), only that it has none.
+        ``suffix``: the route its tags were made for, when that is not the key's own (an
+        acknowledgement is tagged as ``<suffix of key>/ack``, not as the key asked)."""
         if self.auth is None:
             if len(message) > 2 and message[:2] == b"AC" and message[2] == AUTH_VERSION:
                 return AuthError("bad tag: authenticated message (wire version 2) but this "
@@ -215,19 +218,8 @@ class Runtime:
         if not key.startswith(self._base):
             return AuthError(f"bad tag: key {key} is not of run {self.keys.run}")
         try:
-            self.auth.open(key, key[len(self._base):], message)
+            self.auth.open(key, suffix or key[len(self._base):], message)
         except WireError as exc:  # AuthError included
-            return exc
-        return None
-
-    def check_error_as(self, key: str, suffix: str, message: bytes) -> WireError | None:
-        """:meth:`check_error` for a reply on ``key`` whose tags were made for ``suffix`` (an
-        acknowledgement is tagged as ``<suffix of key>/ack``, not as the key asked)."""
-        if self.auth is None:
-            return self.check_error(key, message)
-        try:
-            self.auth.open(key, suffix, message)
-        except WireError as exc:
             return exc
         return None
 
@@ -492,18 +484,6 @@ class Runtime:
             self.reject(why, kind)
         return out
 
-    async def roles_up(self, timeout: float) -> list[str]:
-        """The environment, coordinator and agents of this run whose liveliness tokens are
-        up now ("agent 2"), sorted; the query runs in a thread, at most ``timeout`` s."""
-        def ask() -> list[str]:
-            out = set()
-            for reply in self.session.liveliness().get(self.keys.alive_all, timeout=timeout):
-                parsed = self.keys.parse_alive(str(reply.ok.key_expr)) if reply.ok else None
-                if parsed is not None and parsed[0] in ("env", "coordinator", "agent"):
-                    out.add(f"{parsed[0]} {parsed[1]}")
-            return sorted(out)
-        return await self.loop.run_in_executor(None, ask)
-
     async def confirm_alive(self, role: str, ident: str, token: str,
                             timeout: float | None = None) -> bool:
         """Whether the role still answers with the hello of token ``token``: a liveliness
@@ -571,12 +551,7 @@ class Runtime:
         """(the hellos that check out, (reason, kind) of each reply refused)."""
         out: list[dict[str, Any]] = []
         bad: list[tuple[str, RejectKind]] = []
-        # Every role's queryable must answer: the default target (BEST_MATCHING) asks one.
-        replies = self.session.get(key or self.keys.config_all(),
-                                   target=zenoh.QueryTarget.ALL,
-                                   consolidation=zenoh.ConsolidationMode.NONE,
-                                   timeout=timeout)
-        for reply in replies:
+        for reply in self._get(key or self.keys.config_all(), timeout):  # every role's
             if reply.ok is None:
                 continue
             k, payload = str(reply.ok.key_expr), reply.ok.payload.to_bytes()
@@ -621,13 +596,15 @@ class Runtime:
         from agentcomm.protocol.hostile import kind_of
         self.reject(f"{context}: {type(exc).__name__}: {exc}", kind_of(exc))
 
-    def publish_rejections(self, final: bool = False) -> None:
+    def publish_rejections(self, final: bool = False) -> bytes:
         """Publish the rejection counts by kind on ``ctl/rejected/<role>/<id>`` (the proxy
-        hands them to its recorder); ``final``: the last report, as the role exits."""
+        hands them to its recorder); ``final``: the last report, as the role exits.  Returns
+        the report (unsealed)."""
         from agentcomm.protocol.hostile import rejection_report
         c = self.config
-        self.put(self.keys.ctl(f"rejected/{c.role}/{c.ident}"),
-                 rejection_report(c.role, c.ident, os.getpid(), self.rejections, final))
+        report = rejection_report(c.role, c.ident, os.getpid(), self.rejections, final)
+        self.put(self.keys.ctl(f"rejected/{c.role}/{c.ident}"), report)
+        return report
 
     async def _send_final_rejections(self) -> None:
         """The last counts, as the role exits: published for whoever watches, then handed to
@@ -635,12 +612,11 @@ class Runtime:
         asked again if no acknowledgement comes.  A put made right before the session closes
         was seen lost about once in a hundred runs of the hostile-input test, and a recording
         must hold every role's last counts (docs/decisions.md, "Acknowledged final counts")."""
-        from agentcomm.protocol.hostile import ack_problem, rejection_report
+        from agentcomm.protocol.hostile import ack_problem
         c = self.config
         key = self.keys.ctl(f"rejected/{c.role}/{c.ident}")
         total = self.rejections.total
-        report = rejection_report(c.role, c.ident, os.getpid(), self.rejections, final=True)
-        self.put(key, report)
+        report = self.publish_rejections(final=True)
         self.flush()  # now: the session closes before the loop would run it
         if c.role in ("proxy", "up") or self.interrupted:
             # The recorder writes its own; `up` outlives the recorder by design; a signal
@@ -654,7 +630,7 @@ class Runtime:
                 if not ok:
                     problems.append(f"refused: {printable(data.decode(errors='replace'), 200)}")
                     continue
-                refused = self.check_error_as(key, key[len(self._base):] + "/ack", data)
+                refused = self.check_error(key, data, key[len(self._base):] + "/ack")
                 problem = str(refused) if refused else ack_problem(data, c.role, c.ident, total)
                 if problem is None:
                     return
@@ -666,10 +642,14 @@ class Runtime:
     def _ask(self, key: str, payload: bytes, timeout: float) -> list[tuple[bool, bytes]]:
         """Every reply to a query on ``key`` with ``payload``, as (ok, bytes); blocks up to
         ``timeout`` (run in a thread)."""
-        replies = self.session.get(key, payload=payload, target=zenoh.QueryTarget.ALL,
-                                   consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout)
         return [(True, r.ok.payload.to_bytes()) if r.ok is not None
-                else (False, r.err.payload.to_bytes()) for r in replies]
+                else (False, r.err.payload.to_bytes()) for r in self._get(key, timeout, payload)]
+
+    def _get(self, key: str, timeout: float, payload: bytes | None = None):
+        """The replies of every queryable on ``key`` (the default target, BEST_MATCHING,
+        asks one), unconsolidated; blocks up to ``timeout`` as they are read."""
+        return self.session.get(key, payload=payload, target=zenoh.QueryTarget.ALL,
+                                consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout)
 
     async def _report_rejections(self) -> None:
         while True:

@@ -19,16 +19,6 @@ pytestmark = pytest.mark.net
 RUN = "rownreports"
 
 
-async def _until(cond, what: str, timeout: float = 30.0) -> None:
-    """Poll ``cond`` on the loop, at most ``timeout`` s (a bound, only reached on failure)."""
-    loop = asyncio.get_running_loop()
-    deadline = loop.time() + timeout
-    while not cond():
-        if loop.time() > deadline:
-            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
-        await asyncio.sleep(0.01)
-
-
 @pytest.mark.parametrize("remote_only, counted", [(True, 1), (False, 2)])
 def test_a_role_does_not_check_its_own_reports_when_it_hears_remote_only(
         remote_only: bool, counted: int) -> None:
@@ -42,8 +32,13 @@ def test_a_role_does_not_check_its_own_reports_when_it_hears_remote_only(
     async def main() -> tuple[int, list[str]]:
         async with Runtime(config) as rt:
             heard: list[str] = []
-            rt.subscribe(rt.keys.ctl("rejected/**"), lambda k, m: heard.append(k),
-                         remote_only=remote_only)
+            came = asyncio.Event()
+
+            def on_report(k: str, _m: bytes) -> None:
+                heard.append(k)
+                came.set()
+
+            rt.subscribe(rt.keys.ctl("rejected/**"), on_report, remote_only=remote_only)
             other = open_session(endpoints(None, [ep], mode="client"))
             try:
                 rt.reject("a first one", RejectKind.OTHER)
@@ -54,7 +49,7 @@ def test_a_role_does_not_check_its_own_reports_when_it_hears_remote_only(
                 key = rt.keys.ctl("rejected/agent/0")
                 other.put(key, agent.seal(key, "ctl/rejected/agent/0", rejection_report(
                     "agent", "0", 1, RejectLedger())))
-                await _until(lambda: key in heard, "agent 0's report")
+                await rt.wait(came, 30, "agent 0's report")  # a bound, reached on failure
             finally:
                 other.close()
             return rt.rejections.total, heard
