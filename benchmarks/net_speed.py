@@ -6,7 +6,7 @@ second, one episode at a time and with ``--concurrency``; and what the published
     .venv/bin/python benchmarks/net_speed.py --task nav --episodes 40 --concurrency 1 8 32
     .venv/bin/python benchmarks/net_speed.py --profile /tmp/prof  # cProfile dump per role
     .venv/bin/python benchmarks/net_speed.py --published --concurrency 64  # the whole sweep
-    .venv/bin/python benchmarks/net_speed.py --published --concurrency 64 --shards 2
+    .venv/bin/python benchmarks/net_speed.py --published --concurrency 64 --shards 1
 
 Wall time is the environment's own measure of its episode loop (process start-up and the
 wait for liveliness are excluded and printed separately); CPU is the user+sys time of every
@@ -17,7 +17,8 @@ against the in-process benchmark for every run.
 dimension, ``up --task all --method all --sweep all --episodes 30 --no-record``) at the largest
 ``--concurrency``, checks every row and summary row against ``agentcomm bench``, and prints the
 wall time, the CPU time of each role (sampled from /proc) and how many cores they kept busy.
-``--shards K`` runs it as ``up --shards K`` does (K pipelines, each every K-th episode);
+``--shards K`` runs it as ``up --shards K`` does (K pipelines, each every K-th episode; the
+default, ``auto``, is up's: one per usable core);
 ``--dims`` limits it to some dimensions, for a quicker comparison of settings.
 """
 
@@ -97,10 +98,16 @@ def _children_roles(stop: threading.Event, cpu: dict[tuple[int, str], float]) ->
             cpu[key] = max(cpu.get(key, 0.0), (int(fields[11]) + int(fields[12])) / tick)
 
 
-def published(concurrency: int, shards: int = 1,
+def published(concurrency: int, shards: int | str = "auto",
               dims: tuple[str, ...] = ALL_DIMENSIONS) -> None:
     """The whole published sweep through the processes, against the in-process bench."""
     settings = BenchSettings(tasks=ALL_TASKS, methods=ALL_METHODS, sweep=dims, episodes=30)
+    if shards == "auto":  # as `up` decides it (agentcomm.cli.net)
+        from agentcomm.cli.net import usable_cores
+        from agentcomm.protocol.plan import auto_shards, plan_episodes
+        shards = auto_shards(len(plan_episodes(settings)), usable_cores(), lockstep=True,
+                             recording=False, local=True)
+    shards = int(shards)
     load0 = os.getloadavg()[0]
     stop, cpu = threading.Event(), {}
     sampler = threading.Thread(target=_children_roles, args=(stop, cpu), daemon=True)
@@ -150,8 +157,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--published", action="store_true",
                     help="run the whole published sweep through the processes (at the largest "
                          "--concurrency) and compare it with agentcomm bench")
-    ap.add_argument("--shards", type=int, default=1,
-                    help="--published: as up --shards K (K pipelines)")
+    ap.add_argument("--shards", default="auto",
+                    help="--published: as up --shards K (K pipelines), or auto as up's "
+                         "default (one per usable core for the sweep)")
     ap.add_argument("--dims", nargs="+", default=list(ALL_DIMENSIONS), choices=ALL_DIMENSIONS,
                     help="--published: only these dimensions")
     args = ap.parse_args(argv)

@@ -312,3 +312,48 @@ def test_up_shards_it_cannot_run(args, message, tmp_path, monkeypatch):
     assert r.exit_code == 2, r.output
     assert message in one_error_line(r.stderr)
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(("args", "cores", "shards", "concurrency"), [
+    (["--episodes", "500", "--no-record"], 2, 2, 64),     # 1 000 episodes: one per core
+    (["--episodes", "500", "--no-record"], 1, 1, 64),     # one core: nothing to fill
+    (["--episodes", "500", "--no-record"], 64, 8, 64),    # at most 8 pipelines
+    (["--episodes", "499", "--no-record"], 2, 1, 16),     # 998: start-up would eat the gain
+    (["--episodes", "500"], 2, 1, 64),                    # a recording is one file
+    (["--episodes", "500", "--no-record", "--clock", "realtime"], 2, 1, 16),  # host timing
+    (["--episodes", "500", "--no-record", "--run", "r" * 63], 2, 1, 64),  # no room for -1
+    (["--episodes", "500", "--no-record", "--shards", "1", "--concurrency", "5"], 2, 1, 5),
+    (["--episodes", "5", "--no-record", "--shards", "3"], 2, 3, 16),
+])
+def test_up_auto_pipelines_and_batch_only_for_long_runs(args, cores, shards, concurrency,
+                                                        tmp_path, monkeypatch):
+    """``up`` without ``--shards`` or ``--concurrency`` (auto): one pipeline per usable core
+    only where K pipelines give the user what one would (lockstep, no recording, every role
+    here) and enough episodes to pay back a pipeline's start-up; 64 episodes in flight for a
+    long lockstep run, else 16.  What the user gives is kept."""
+    import agentcomm.roles.supervisor as supervisor
+    from agentcomm.cli import net
+    seen = []
+
+    def fake_run_up(opts, progress=None):
+        seen.append(opts)
+        return supervisor.UpOutcome(1, "stopped by the test before any process")
+
+    monkeypatch.setattr(supervisor, "run_up", fake_run_up)
+    monkeypatch.setattr(net, "usable_cores", lambda: cores)
+    monkeypatch.chdir(tmp_path)
+    r = invoke(["up", "--task", "nav", "--method", "full", "--loss", "0.5", *args])
+    assert r.exit_code == 1 and "stopped by the test" in r.stderr, r.output
+    assert [(o.shards, o.concurrency) for o in seen] == [(shards, concurrency)]
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--shards", "two"], "--shards 'two': give auto or a number of pipelines"),
+    (["--concurrency", "many"], "--concurrency 'many': give auto or a number"),
+    (["--concurrency", "0"], "--concurrency 0 must be at least 1"),
+])
+def test_up_refuses_a_bad_shards_or_concurrency(args, message, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r = invoke(["up", "--task", "nav", "--episodes", "1", "--no-record", *args])
+    assert r.exit_code == 2, r.output
+    assert message in one_error_line(r.stderr)

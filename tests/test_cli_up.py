@@ -76,16 +76,20 @@ def test_a_failed_run_keeps_its_logs_and_says_where(tmp_path, debug):
     assert ("Traceback" in logs) == debug  # the traceback only with --debug
 
 
-def test_sigterm_ends_up_with_143_and_one_line(tmp_path):
+@pytest.mark.parametrize("shards", [["--shards", "1"], []], ids=["one-pipeline", "auto"])
+def test_sigterm_ends_up_with_143_and_one_line(tmp_path, shards):
+    """3 000 episodes without a recording: by default (``--shards auto``) one pipeline per
+    core, so on a machine of 2 or more cores this also ends several pipelines at once."""
     proc, tmp = start_up(["--task", "nav", "--method", "full", "--episodes", "3000",
-                          "--concurrency", "2", "--no-record"], tmp_path)
+                          "--concurrency", "2", "--no-record", *shards], tmp_path)
 
     def running() -> bool:  # every role has said it is up: the run is under way
         # TMPDIR also holds short-lived files of other code, and entries can vanish between
-        # listing and reading: look only at log directories, and treat a race as "not yet".
+        # listing and reading: look only at log directories (one per pipeline below the
+        # run's when it has several), and treat a race as "not yet".
         try:
-            logs = [p for d in tmp.iterdir() if d.is_dir() for p in d.iterdir()]
-            env_log = [p for p in logs if p.name.startswith("env")]
+            env_log = [p for d in tmp.iterdir() if d.is_dir() for p in d.rglob("env*")
+                       if p.is_file()]
             return bool(env_log) and "running" in env_log[0].read_text()
         except OSError:
             return False
@@ -96,6 +100,8 @@ def test_sigterm_ends_up_with_143_and_one_line(tmp_path):
     assert code == 143, err
     assert "interrupted (SIGTERM)" in flat(err) and "Traceback" not in err
     assert flat(err).count("error:") == 1
+    if not shards and len(os.sched_getaffinity(0)) >= 2:  # auto split it: the line says where
+        assert "shard " in flat(err), err
 
 
 def _loaded(pid: int, library: str) -> bool:

@@ -86,3 +86,22 @@ def test_shards_split_the_plan_round_robin_and_cover_it_once():
     for bad in ((0, 0), (3, 3), (-1, 2)):
         with pytest.raises(ValueError, match="need 0 <= index < count"):
             Shard(*bad)
+
+
+def test_auto_shards_one_per_core_only_where_a_split_changes_nothing_the_user_gets():
+    """``up --shards auto`` (agentcomm.protocol.plan.auto_shards): a long lockstep run that
+    records nothing and starts every role here gets one pipeline per core (at most 8, never
+    more than it has episodes); anything else, or a short run, gets one."""
+    from agentcomm.protocol.plan import AUTO_SHARDS_MAX, LONG_RUN, auto_shards
+    long_run = dict(lockstep=True, recording=False, local=True)
+    assert auto_shards(LONG_RUN, 2, **long_run) == 2
+    assert auto_shards(LONG_RUN - 1, 2, **long_run) == 1
+    assert auto_shards(29_700, 1, **long_run) == 1
+    assert auto_shards(29_700, 64, **long_run) == AUTO_SHARDS_MAX
+    assert auto_shards(29_700, 0, **long_run) == 1  # no affinity known: still runs
+    for other in ({"lockstep": False}, {"recording": True}, {"local": False}):
+        assert auto_shards(29_700, 2, **{**long_run, **other}) == 1, other
+    from agentcomm.protocol.plan import CONCURRENCY_LONG, CONCURRENCY_SHORT, auto_concurrency
+    assert auto_concurrency(LONG_RUN, lockstep=True) == CONCURRENCY_LONG
+    assert auto_concurrency(LONG_RUN - 1, lockstep=True) == CONCURRENCY_SHORT
+    assert auto_concurrency(29_700, lockstep=False) == CONCURRENCY_SHORT

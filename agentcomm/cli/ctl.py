@@ -70,7 +70,8 @@ def _target(run: str, control_file: str | None, connect: list[str] | None,
     endpoints = tuple(connect or file_connect)
     if not endpoints:
         fail(f"run {run}: no {path} (written by `agentcomm up` while the run goes): is it "
-             "running on this host, as this user? Elsewhere give --connect ENDPOINT")
+             "running on this host, as this user, as one pipeline (up --shards 1)? Elsewhere "
+             "give --connect ENDPOINT")
     keys = None
     if run_key:
         try:

@@ -41,18 +41,59 @@ Concurrency = Annotated[int, typer.Option(
 Clock = Annotated[str, typer.Option(
     "--clock", help="lockstep (results equal bench) | realtime (steps of --step-ms)",
     rich_help_panel=opt.RUN_PANEL)]
-Shards = Annotated[int, typer.Option(
+Shards = Annotated[str, typer.Option(
     "--shards", help="run the plan as K independent pipelines (each its own roles and hub, "
-    "every K-th episode, --concurrency each) to fill more cores; results identical",
+    "every K-th episode, --concurrency each) to fill more cores; results identical. auto: "
+    "one per core for a lockstep run of 1000+ episodes with --no-record, else 1",
+    rich_help_panel=opt.RUN_PANEL)]
+UpConcurrency = Annotated[str, typer.Option(
+    "--concurrency", help="episodes in flight at once per pipeline (results identical to "
+    "sequential); auto: 64 for a lockstep run of 1000+ episodes, else 16",
     rich_help_panel=opt.RUN_PANEL)]
 #: At most this many pipelines: each is 3 + agents processes, and two already fill 2 cores.
 MAX_SHARDS = 16
-#: 16 episodes in flight (measured faster than 32 on 2 cores for the README's first command).
+#: The standalone environment's episodes in flight: up's for a short run
+#: (agentcomm.protocol.plan.CONCURRENCY_SHORT, measured faster than 32 on 2 cores for the
+#: README's first command; not imported here, to keep `agentcomm --help` quick).
 CONCURRENCY = 16
 ZenohConfig = Annotated[str | None, typer.Option(
     "--zenoh-config", envvar="AGENTCOMM_ZENOH_CONFIG",
     help="Zenoh config file (JSON5: TLS, auth, access control) merged under agentcomm's "
          "settings; docs/security.md", rich_help_panel=opt.NETWORK_PANEL)]
+
+
+def _shards(value: str) -> int | None:
+    """``--shards``: a number of pipelines, or None for ``auto``."""
+    if value.strip().lower() == "auto":
+        return None
+    try:
+        n = int(value)
+    except ValueError:
+        fail(f"--shards {value!r}: give auto or a number of pipelines from 1 to {MAX_SHARDS}")
+    if not 1 <= n <= MAX_SHARDS:
+        fail(f"--shards {n} must be between 1 and {MAX_SHARDS}")
+    return n
+
+
+def _concurrency(value: str) -> int | None:
+    """``up --concurrency``: episodes in flight, or None for ``auto``."""
+    if value.strip().lower() == "auto":
+        return None
+    try:
+        n = int(value)
+    except ValueError:
+        fail(f"--concurrency {value!r}: give auto or a number of episodes in flight (1 or more)")
+    if n < 1:
+        fail(f"--concurrency {n} must be at least 1")
+    return n
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity, as taskset or a container sets it)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not on Linux
+        return os.cpu_count() or 1
 
 
 def _zenoh_config(path) -> None:
@@ -111,7 +152,8 @@ def _exit(code: int) -> None:
 @opt.flags(run=opt.UP_DEFAULTS, channel=True)
 def up(
     what: opt.RunFlags, channel: opt.ChannelFlags,
-    concurrency: Concurrency = CONCURRENCY, clock: Clock = "lockstep", shards: Shards = 1,
+    concurrency_arg: UpConcurrency = "auto", clock: Clock = "lockstep",
+    shards_arg: Shards = "auto",
     run: Annotated[str | None, typer.Option(
         "--run", help="run id (default: a fresh random one)",
         rich_help_panel=opt.NETWORK_PANEL)] = None,
@@ -158,13 +200,11 @@ def up(
     bad = [r for r in wanted if r not in ROLES]
     if bad or not wanted:
         fail(f"--roles {roles!r}: choose among {', '.join(ROLES)} (comma-separated)")
-    if concurrency < 1:
-        fail(f"--concurrency {concurrency} must be at least 1")
+    concurrency = _concurrency(concurrency_arg)  # None: auto, once the plan is known
     if timeout <= 0:
         fail(f"--timeout {timeout} must be positive")
-    if not 1 <= shards <= MAX_SHARDS:
-        fail(f"--shards {shards} must be between 1 and {MAX_SHARDS}")
-    if shards > 1 and (listen or connect or set(wanted) != set(ROLES)):
+    shards = _shards(shards_arg)  # None: auto, decided once the plan is known
+    if shards is not None and shards > 1 and (listen or connect or set(wanted) != set(ROLES)):
         fail(f"--shards {shards} starts every role of each pipeline here, on its own loopback "
              "hub: drop --listen/--connect/--roles, or drop --shards")
     _endpoints(listen, connect)  # a bad endpoint is a one-line error here, not in the run
@@ -177,17 +217,17 @@ def up(
     if not settings.channel.is_clean():
         given.append("channel")
     run = _check_run(run or new_run_id())
-    if shards > 1 and len(f"{run}-{shards - 1}") > 64:
+    if shards is not None and shards > 1 and len(f"{run}-{shards - 1}") > 64:
         fail(f"--run {run!r} is too long for --shards {shards}: the pipelines are runs "
              f"{run}-0 .. {run}-{shards - 1}, at most 64 characters each; give a shorter --run")
     if no_record:
         record = None
     elif record is None and "proxy" in wanted:
         record = f"runs/{run}.mcap"  # agentcomm.record.default_path
-    if shards > 1 and live:
+    if shards is not None and shards > 1 and live:
         fail(f"--live serves one proxy's recording, and --shards {shards} runs {shards} "
              "proxies: drop --live, or drop --shards")
-    if shards > 1 and record is not None:
+    if shards is not None and shards > 1 and record is not None:
         fail(f"--shards {shards} gives each pipeline its own proxy, and a run split over "
              "several recordings is not supported: add --no-record, or drop --shards")
     if record is not None:
@@ -219,7 +259,17 @@ def up(
     # ---
     from agentcomm.protocol.plan import plan_episodes
     total = len(plan_episodes(settings))
+    if shards is None:
+        from agentcomm.protocol.plan import auto_shards
+        shards = auto_shards(total, usable_cores(), lockstep=clock == "lockstep",
+                             recording=record is not None or live,
+                             local=not (listen or connect) and set(wanted) == set(ROLES))
+        if len(f"{run}-{shards - 1}") > 64:  # a long --run: the user's id, not a split
+            shards = 1
     shards = max(1, min(shards, total))  # a pipeline with no episode would only start up
+    if concurrency is None:
+        from agentcomm.protocol.plan import auto_concurrency
+        concurrency = auto_concurrency(total, lockstep=clock == "lockstep")
     opts = UpOptions(settings=settings, run=run, roles=wanted,
                      listen=tuple(listen or ()), connect=tuple(connect or ()),
                      concurrency=concurrency, clock=clock, timeout=timeout,
@@ -248,7 +298,8 @@ def up(
     if as_json:
         from agentcomm.bench.results import json_document
         doc = json_document(results, processes=outcome.processes, fidelity=fidelity,
-                            fidelity_ok=ok, seconds=results.seconds)
+                            fidelity_ok=ok, seconds=results.seconds,
+                            pipelines=shards, concurrency=concurrency)
         doc["recording"] = rec.recording_doc(record if "proxy" in wanted else None)
         sys.stdout.write(json.dumps(doc) + "\n")
         _exit(code)
@@ -256,8 +307,8 @@ def up(
     if record is not None:
         nxt = f"agentcomm analyze {record}   (failure modes, tagged per episode)"
     elif shards > 1:  # a sharded run cannot record (refused above)
-        nxt = ("agentcomm up ... without --shards and --no-record, then agentcomm analyze "
-               "runs/RUN.mcap")
+        nxt = ("agentcomm up ... without --no-record (one pipeline: a recording is one "
+               "file), then agentcomm analyze runs/RUN.mcap")
     else:
         nxt = "agentcomm up ... without --no-record, then agentcomm analyze runs/RUN.mcap"
     explain(results, next_step=nxt, recording=record)

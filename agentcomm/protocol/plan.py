@@ -104,6 +104,42 @@ class Shard:
         return [p for p in planned if self.holds(p.spec.episode)]
 
 
+#: A long run, from this many planned episodes on, gets ``up``'s automatic settings for
+#: throughput (``--shards auto``, ``--concurrency auto``): a pipeline's start-up costs about
+#: 3 CPU s and an episode through the processes about 0.04, so below a few hundred episodes
+#: a second pipeline costs more than it gains (docs/decisions.md, "`up`'s automatic
+#: pipelines and batch size").
+LONG_RUN = 1000
+#: Episodes in flight per pipeline: the README's first command (150 episodes) was measured
+#: fastest at 16; a long lockstep run uses 30 % less CPU at 64 (bigger frames per step).
+CONCURRENCY_SHORT = 16
+CONCURRENCY_LONG = 64
+#: ... and into at most this many pipelines (each is 3 + agents processes).
+AUTO_SHARDS_MAX = 8
+
+
+def auto_shards(episodes: int, cores: int, *, lockstep: bool, recording: bool,
+                local: bool) -> int:
+    """How many pipelines ``up --shards auto`` runs: one per usable core for a long lockstep
+    run that records nothing and starts every role here, else one.
+
+    One pipeline keeps about 1.3 of two cores busy (a lockstep step is a chain with two
+    serial stages), two keep both busy, with results identical to one.  Not where the split
+    would change what the user gets: a recording (one file per pipeline is not supported),
+    a realtime run (more processes on the cores is host lateness, which the fidelity monitor
+    would flag), or roles on other hosts (each pipeline has its own loopback hub)."""
+    if not (lockstep and not recording and local) or episodes < LONG_RUN:
+        return 1
+    return max(1, min(cores, AUTO_SHARDS_MAX, episodes))
+
+
+def auto_concurrency(episodes: int, *, lockstep: bool) -> int:
+    """Episodes in flight per pipeline for ``up --concurrency auto``: more for a long
+    lockstep run (a step's copies of more episodes share one frame); a realtime run keeps
+    the short run's, as every episode in flight is load on the host's timing."""
+    return CONCURRENCY_LONG if lockstep and episodes >= LONG_RUN else CONCURRENCY_SHORT
+
+
 def report_rows(settings: BenchSettings) -> list[ReportedRow]:
     """The rows of the results of ``settings``, in ``run_bench`` order (one per condition and
     seed), each naming the planned episode that gives its result."""
