@@ -5,8 +5,8 @@ second, one episode at a time and with ``--concurrency``; and what the published
     .venv/bin/python benchmarks/net_speed.py                      # nav and cp, concurrency 1, 16
     .venv/bin/python benchmarks/net_speed.py --task nav --episodes 40 --concurrency 1 8 32
     .venv/bin/python benchmarks/net_speed.py --profile /tmp/prof  # cProfile dump per role
-    .venv/bin/python benchmarks/net_speed.py --published --concurrency 64  # the whole sweep
-    .venv/bin/python benchmarks/net_speed.py --published --concurrency 64 --shards 1
+    .venv/bin/python benchmarks/net_speed.py --published  # the whole sweep, as up runs it
+    .venv/bin/python benchmarks/net_speed.py --published --concurrency 16 --shards 1
 
 Wall time is the environment's own measure of its episode loop (process start-up and the
 wait for liveliness are excluded and printed separately); CPU is the user+sys time of every
@@ -148,7 +148,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--task", nargs="+", default=["nav", "cp"])
     ap.add_argument("--method", default="full")
     ap.add_argument("--episodes", type=int, default=16, help="per condition (x2: clean too)")
-    ap.add_argument("--concurrency", type=int, nargs="+", default=[1, 16])
+    ap.add_argument("--concurrency", type=int, nargs="+", default=None,
+                    help="episodes in flight (default 1 and 16; --published: up's auto, 64)")
     ap.add_argument("--loss", type=float, default=0.5)
     ap.add_argument("--profile", help="directory for one cProfile dump per role process")
     ap.add_argument("--marginal", type=int, default=0, metavar="N",
@@ -163,12 +164,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--dims", nargs="+", default=list(ALL_DIMENSIONS), choices=ALL_DIMENSIONS,
                     help="--published: only these dimensions")
     args = ap.parse_args(argv)
-    if args.published:
-        published(max(args.concurrency), args.shards, tuple(args.dims))
-        return
-    if args.profile:
+    if args.profile:  # before --published too: its roles are profiled as well
         os.makedirs(args.profile, exist_ok=True)
         os.environ["AGENTCOMM_PROFILE"] = os.path.abspath(args.profile)
+    if args.published:
+        from agentcomm.protocol.plan import CONCURRENCY_LONG  # up's auto for the sweep
+        published(max(args.concurrency or [CONCURRENCY_LONG]), args.shards, tuple(args.dims))
+        return
+    args.concurrency = args.concurrency or [1, 16]
     rows = []
     print(f"{'task':5} {'conc':>4} {'episodes':>8} {'loop s':>7} {'total s':>7} "
           f"{'steps/s':>8} {'copies/s':>9} {'CPU ms/step':>11}  equal")
