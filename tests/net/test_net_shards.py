@@ -39,6 +39,7 @@ def test_three_pipelines_equal_bench(no_orphans) -> None:
     roles = sorted(p["role"] for p in doc["processes"])
     assert roles == sorted(["agent"] * 12 + ["coordinator", "env", "proxy"] * 3)
     assert len({p["pid"] for p in doc["processes"]}) == 21
+    assert (doc["pipelines"], doc["concurrency"]) == (3, 8)
 
 
 def _pipelines(up: int) -> dict[str, dict[str, int]]:
