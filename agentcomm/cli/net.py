@@ -62,29 +62,17 @@ ZenohConfig = Annotated[str | None, typer.Option(
          "settings; docs/security.md", rich_help_panel=opt.NETWORK_PANEL)]
 
 
-def _shards(value: str) -> int | None:
-    """``--shards``: a number of pipelines, or None for ``auto``."""
+def _auto_or_count(flag: str, value: str, what: str, most: int | None = None) -> int | None:
+    """The value of ``flag`` (``--shards``, ``--concurrency``): a count of at least 1 (and at
+    most ``most``), or None for ``auto``; anything else is the user's one-line error."""
     if value.strip().lower() == "auto":
         return None
     try:
         n = int(value)
     except ValueError:
-        fail(f"--shards {value!r}: give auto or a number of pipelines from 1 to {MAX_SHARDS}")
-    if not 1 <= n <= MAX_SHARDS:
-        fail(f"--shards {n} must be between 1 and {MAX_SHARDS}")
-    return n
-
-
-def _concurrency(value: str) -> int | None:
-    """``up --concurrency``: episodes in flight, or None for ``auto``."""
-    if value.strip().lower() == "auto":
-        return None
-    try:
-        n = int(value)
-    except ValueError:
-        fail(f"--concurrency {value!r}: give auto or a number of episodes in flight (1 or more)")
-    if n < 1:
-        fail(f"--concurrency {n} must be at least 1")
+        fail(f"{flag} {value!r}: give auto or {what}")
+    if n < 1 or (most is not None and n > most):
+        fail(f"{flag} {n} must be " + (f"between 1 and {most}" if most else "at least 1"))
     return n
 
 
@@ -200,10 +188,12 @@ def up(
     bad = [r for r in wanted if r not in ROLES]
     if bad or not wanted:
         fail(f"--roles {roles!r}: choose among {', '.join(ROLES)} (comma-separated)")
-    concurrency = _concurrency(concurrency_arg)  # None: auto, once the plan is known
+    concurrency = _auto_or_count("--concurrency", concurrency_arg,
+                                 "a number of episodes in flight (1 or more)")
     if timeout <= 0:
         fail(f"--timeout {timeout} must be positive")
-    shards = _shards(shards_arg)  # None: auto, decided once the plan is known
+    shards = _auto_or_count("--shards", shards_arg,
+                            f"a number of pipelines from 1 to {MAX_SHARDS}", MAX_SHARDS)
     if shards is not None and shards > 1 and (listen or connect or set(wanted) != set(ROLES)):
         fail(f"--shards {shards} starts every role of each pipeline here, on its own loopback "
              "hub: drop --listen/--connect/--roles, or drop --shards")

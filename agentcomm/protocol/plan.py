@@ -111,10 +111,10 @@ class Shard:
 #: pipelines and batch size").
 LONG_RUN = 1000
 #: Episodes in flight per pipeline: the README's first command (150 episodes) was measured
-#: fastest at 16; a long lockstep run uses 30 % less CPU at 64 (bigger frames per step).
+#: fastest at 16; a long lockstep run uses about 30 % less CPU at 64 (bigger frames per step).
 CONCURRENCY_SHORT = 16
 CONCURRENCY_LONG = 64
-#: ... and into at most this many pipelines (each is 3 + agents processes).
+#: ``--shards auto`` makes at most this many pipelines (each is 3 + agents processes).
 AUTO_SHARDS_MAX = 8
 
 
