@@ -194,7 +194,8 @@ def up(
         fail(f"--timeout {timeout} must be positive")
     shards = _auto_or_count("--shards", shards_arg,
                             f"a number of pipelines from 1 to {MAX_SHARDS}", MAX_SHARDS)
-    if shards is not None and shards > 1 and (listen or connect or set(wanted) != set(ROLES)):
+    split = (shards or 1) > 1  # asked for several pipelines (auto is decided below)
+    if split and (listen or connect or set(wanted) != set(ROLES)):
         fail(f"--shards {shards} starts every role of each pipeline here, on its own loopback "
              "hub: drop --listen/--connect/--roles, or drop --shards")
     _endpoints(listen, connect)  # a bad endpoint is a one-line error here, not in the run
@@ -207,17 +208,17 @@ def up(
     if not settings.channel.is_clean():
         given.append("channel")
     run = _check_run(run or new_run_id())
-    if shards is not None and shards > 1 and len(f"{run}-{shards - 1}") > 64:
+    if split and len(f"{run}-{shards - 1}") > 64:
         fail(f"--run {run!r} is too long for --shards {shards}: the pipelines are runs "
              f"{run}-0 .. {run}-{shards - 1}, at most 64 characters each; give a shorter --run")
     if no_record:
         record = None
     elif record is None and "proxy" in wanted:
         record = f"runs/{run}.mcap"  # agentcomm.record.default_path
-    if shards is not None and shards > 1 and live:
+    if split and live:
         fail(f"--live serves one proxy's recording, and --shards {shards} runs {shards} "
              "proxies: drop --live, or drop --shards")
-    if shards is not None and shards > 1 and record is not None:
+    if split and record is not None:
         fail(f"--shards {shards} gives each pipeline its own proxy, and a run split over "
              "several recordings is not supported: add --no-record, or drop --shards")
     if record is not None:

@@ -18,6 +18,7 @@ import contextlib
 import logging
 import os
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
@@ -529,12 +530,7 @@ class Proxy:
         """After the stop: keep answering final reports while any other role of the run is
         still up (its liveliness token), at most ``timeout`` s, so that the counts a role
         hands over as it exits reach the recording before it closes."""
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout
-        while self.roles_up and loop.time() < deadline:
-            self.roles_changed.clear()
-            with contextlib.suppress(asyncio.TimeoutError):
-                await asyncio.wait_for(self.roles_changed.wait(), deadline - loop.time())
+        await _wait_while(lambda: self.roles_up, self.roles_changed, timeout)
         if self.roles_up:
             up = sorted({" ".join(self.keys.parse_alive(k)[:2]) for k in self.roles_up})
             log(self.rt.config.label, f"{', '.join(up)} still up {timeout:g} s after the stop: "
@@ -577,12 +573,7 @@ class Proxy:
     async def drain_reports(self, timeout: float) -> None:
         """At the run's end: wait (at most ``timeout`` s) for the decision reports still on
         their way; they travel apart from the environment's stop."""
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout
-        while self.missing_reports() and loop.time() < deadline:
-            self.reports_in.clear()
-            with contextlib.suppress(asyncio.TimeoutError):
-                await asyncio.wait_for(self.reports_in.wait(), deadline - loop.time())
+        await _wait_while(self.missing_reports, self.reports_in, timeout)
         missing = self.missing_reports()
         if missing:
             log(self.rt.config.label, f"decisions of {len(missing)} episodes incomplete in the "
@@ -667,6 +658,18 @@ class Reported:
         return report_rows(self.task, node, rep, self.receivers)
 
 
+async def _wait_while(pending: Callable[[], Any], changed: asyncio.Event,
+                      timeout: float) -> None:
+    """Wait while ``pending()`` is true, at most ``timeout`` s, looking again each time
+    ``changed`` is set (by whatever changes it), not by polling."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout
+    while pending() and loop.time() < deadline:
+        changed.clear()
+        with contextlib.suppress(asyncio.TimeoutError):
+            await asyncio.wait_for(changed.wait(), deadline - loop.time())
+
+
 async def run(config: RoleConfig, observer: ProxyObserver | None = None) -> int:
     observer = observer or NullObserver()
     if observer.wants_truth:
@@ -690,7 +693,8 @@ async def run(config: RoleConfig, observer: ProxyObserver | None = None) -> int:
                 rt.subscribe(rt.keys.ctl("truth"), p.on_truth)
             if observer.wants_results:
                 rt.subscribe(rt.keys.ctl("result"), p.on_result)
-            rt.answer(rt.keys.ctl("channel"), "ctl/channel/reply", lambda _, m: p.on_control(m))
+            rt.answer(rt.keys.ctl("channel"), lambda _: "ctl/channel/reply",
+                      lambda _, m: p.on_control(m))
             if p.wants_decisions:
                 rt.subscribe(rt.keys.decisions_all, p.on_decisions)
             rt.announce()

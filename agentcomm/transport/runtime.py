@@ -364,12 +364,12 @@ class Runtime:
                     self.reject_error(f"{key} (on {k})", refused)
         return addressed
 
-    def answer(self, key: str, reply_suffix: str | Callable[[str], str],
+    def answer(self, key: str, reply_suffix: Callable[[str], str],
                handler: Callable[[str, bytes], bytes]) -> None:
         """Answer Zenoh queries on ``key`` on the loop: ``handler(asked, message)`` gets the
         key asked and the query's payload once its tags check out, and returns the reply (a
-        CONTROL message), sealed here for the asker as ``reply_suffix`` (or the suffix that
-        ``reply_suffix(asked suffix)`` names; agentcomm.protocol.auth.route).  The key asked is
+        CONTROL message), sealed here for the asker as the suffix ``reply_suffix(asked
+        suffix)`` names (agentcomm.protocol.auth.route).  The key asked is
         the query's own (``key`` may be a wildcard): its route says who may sign the query.
         A query that does not check out is rejected (counted by kind) and answered with an
         error reply saying why, so the asker does not wait for a timeout."""
@@ -382,7 +382,7 @@ class Runtime:
 
         self._declared.append(self.session.declare_queryable(key, on_query))
 
-    def _answer(self, query: zenoh.Query, key: str, reply_suffix: str | Callable[[str], str],
+    def _answer(self, query: zenoh.Query, key: str, reply_suffix: Callable[[str], str],
                 payload: bytes, handler: Callable[[str, bytes], bytes]) -> None:
         try:
             refused = self.check_error(key, payload)
@@ -397,9 +397,7 @@ class Runtime:
                 query.reply_err(f"refused: {exc}".encode())
                 return
             if self.auth is not None:
-                suffix = (reply_suffix if isinstance(reply_suffix, str)
-                          else reply_suffix(key[len(self._base):]))
-                reply = self.auth.seal(key, suffix, reply)
+                reply = self.auth.seal(key, reply_suffix(key[len(self._base):]), reply)
             query.reply(key, reply)
         except zenoh.ZError as exc:  # the asker gave up (its timeout): nothing to answer
             log(self.config.label, f"could not answer a query on {key}: {exc}", logging.DEBUG)
@@ -603,8 +601,13 @@ class Runtime:
         from agentcomm.protocol.hostile import rejection_report
         c = self.config
         report = rejection_report(c.role, c.ident, os.getpid(), self.rejections, final)
-        self.put(self.keys.ctl(f"rejected/{c.role}/{c.ident}"), report)
+        self.put(self._rejected_key, report)
         return report
+
+    @property
+    def _rejected_key(self) -> str:
+        """Where this role's rejection counts go (``ctl/rejected/<role>/<id>``)."""
+        return self.keys.ctl(f"rejected/{self.config.role}/{self.config.ident}")
 
     async def _send_final_rejections(self) -> None:
         """The last counts, as the role exits: published for whoever watches, then handed to
@@ -614,7 +617,7 @@ class Runtime:
         must hold every role's last counts (docs/decisions.md, "Acknowledged final counts")."""
         from agentcomm.protocol.hostile import ack_problem
         c = self.config
-        key = self.keys.ctl(f"rejected/{c.role}/{c.ident}")
+        key = self._rejected_key
         total = self.rejections.total
         report = self.publish_rejections(final=True)
         self.flush()  # now: the session closes before the loop would run it
