@@ -44,6 +44,21 @@ def test_a_sweep_reports_no_comm_at_every_level_as_bench_does():
     assert _networked_rows(s) == [asdict(r) for r in run_bench(s).episodes]
 
 
+def test_the_clean_level_of_every_swept_dimension_runs_once_as_in_bench():
+    """Level 0 of each dimension is the same clean channel: its episodes run once, as
+    ``run_bench`` runs them, and are reported under every dimension's level 0."""
+    s = BenchSettings(tasks=("nav",), methods=("full", "no-comm"), sweep=("loss", "latency"),
+                      episodes=2, task_params={"nav": {"n_steps": 6}})
+    planned, rows = plan_episodes(s), report_rows(s)
+    assert len(planned) == run_bench(s).unique_episodes == 2 * (11 + 11 - 1) + 2
+    assert len(rows) == 2 * 22 * 2
+    clean = [r for r in rows if r.condition.level == 0 and r.episode < 42]
+    assert [r.condition.impairment for r in clean] == ["loss"] * 2 + ["latency"] * 2
+    assert [r.episode for r in clean] == [0, 1, 0, 1]  # loss's level 0, reported again
+    assert len({p.spec.episode for p in planned}) == len(planned)
+    assert _networked_rows(s) == [asdict(r) for r in run_bench(s).episodes]
+
+
 def test_one_condition_or_a_sending_method_plans_every_episode():
     alone = BenchSettings(tasks=("nav",), methods=("no-comm",), episodes=3)
     assert [p.spec.settings for p in plan_episodes(alone)] == [c.channel for c in

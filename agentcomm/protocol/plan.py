@@ -56,20 +56,28 @@ def _layout(settings: BenchSettings, clock: str, truth: bool
         for method in settings.methods:
             params = settings.method_params.get(method, {})
             once = silent(method, params) and len(conditions) > 1
-            first: list[int] = []
-            for ci, cond in enumerate(conditions):
+            # An episode is its (channel, seed) for a task and method, as run_bench counts
+            # them: the level 0 of every swept dimension is the same clean channel, and a
+            # silent method sees the quiet one under every condition.  Each runs once and is
+            # reported under every condition that has it.  (Channels are compared once per
+            # condition: hashing a settings object costs more than the rest of the loop.)
+            channel_id: dict[ChannelSettings, int] = {}
+            first: dict[tuple[int, int], int] = {}  # (channel id, seed) -> episode id
+            for cond in conditions:
+                channel = quiet if once else cond.channel
+                c = channel_id.setdefault(channel, len(channel_id))
                 for e, seed in enumerate(seeds):
-                    if once and ci > 0:
-                        rows.append(ReportedRow(first[e], cond, cond.label))
+                    done = first.get((c, seed))
+                    if done is not None:
+                        rows.append(ReportedRow(done, cond, cond.label))
                         continue
-                    channel = quiet if once else cond.channel
                     spec = EpisodeSpec(
                         episode=len(planned), seed=seed, task=task,
                         n_agents=settings.n_agents, method=method, settings=channel,
                         task_params=settings.task_params.get(task, {}),
                         method_params=params, truth=truth, clock=clock,
                         step_ms=channel.step_ms, policy=settings.policy)
-                    first.append(spec.episode)
+                    first[(c, seed)] = spec.episode
                     rows.append(ReportedRow(spec.episode, cond, cond.label))
                     planned.append(PlannedEpisode(spec, cond, cond.label, e))
     return planned, rows
@@ -78,8 +86,10 @@ def _layout(settings: BenchSettings, clock: str, truth: bool
 def plan_episodes(settings: BenchSettings, *, clock: str = "lockstep",
                   truth: bool = False) -> list[PlannedEpisode]:
     """The episodes a networked run of ``settings`` runs, in the order ``run_bench`` reports
-    them; episode ids are positions in this list.  A silent method (no-comm) runs once per
-    seed, not once per condition (:func:`silent`); :func:`report_rows` reports it under each."""
+    them; episode ids are positions in this list.  Episodes that ``run_bench`` runs once run
+    once here: the same channel and seed under several conditions (the level 0 of every
+    swept dimension), and a silent method (no-comm: :func:`silent`) under every condition;
+    :func:`report_rows` reports each under every condition that has it."""
     return _layout(settings, clock, truth)[0]
 
 
