@@ -17,7 +17,8 @@ prints the best (lowest p99; the machine is shared, and a quiet moment is what "
 means); ``--compare`` alternates runs on the roles' epoll loop (``AGENTCOMM_EPOLL_LOOP=1``,
 asyncio's default: timers wake in whole milliseconds) and on their select loop
 (agentcomm/roles/loop.py); ``--against DIR`` alternates runs of this tree with runs of the
-tree at DIR (``git archive main | tar -x -C /tmp/main``), and prints the ratios.  Each line
+tree at DIR (``git archive main | tar -x -C /tmp/main``), each run started in its tree's
+root with that tree first on ``PYTHONPATH`` (:func:`tree_env`), and prints the ratios.  Each line
 also gives the delay by the samples' own timestamps (the proxy's put of a release less its
 sender's put, less L: the proxy's own error without the transport, as every session stamps
 its puts; on a tree where only the router stamps, both ends are the router's) and the share
@@ -56,6 +57,29 @@ from agentcomm.transport.session import endpoints, free_port, open_session
 from agentcomm.wire import Header, Kind
 
 UP = [sys.executable, "-m", "agentcomm.cli", "up"]
+#: This checkout's root.
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def tree_env(tree: str) -> tuple[dict[str, str], str]:
+    """(environment, working directory) under which ``python -m agentcomm.cli`` and the role
+    processes it starts (``python -m environment``, ...) import the checkout at ``tree``.
+
+    The directory matters as much as ``PYTHONPATH``: ``python -m`` puts the working directory
+    first on ``sys.path``, so run from this checkout's root every process would import this
+    checkout whatever ``PYTHONPATH`` says, and a comparison would set the tree against
+    itself.  Checked: a process started so must import both packages from ``tree``."""
+    tree = os.path.abspath(tree)
+    env = {**os.environ, "PYTHONPATH": tree + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    out = subprocess.run([sys.executable, "-c", "import agentcomm, environment; "
+                          "print(agentcomm.__file__); print(environment.__file__)"],
+                         env=env, cwd=tree, capture_output=True, text=True, timeout=60)
+    where = out.stdout.split()
+    if out.returncode or len(where) != 2 or not all(w.startswith(tree + os.sep) for w in where):
+        sys.exit(f"{tree}: a process started there imports {where or out.stderr[-300:]}, "
+                 "not that checkout (give the root of a checkout: git archive main | tar -x "
+                 "-C DIR)")
+    return env, tree
 STEP_MS = 40.0
 
 
@@ -104,7 +128,7 @@ def connect(endpoint: str):
 
 
 def delay(latency_ms: float, episodes: int, env: dict[str, str] | None = None,
-          task: str = "nav") -> DelayFigures:
+          task: str = "nav", cwd: str = ROOT) -> DelayFigures:
     run, endpoint = new_run_id(), f"tcp/127.0.0.1:{free_port()}"
     up = subprocess.Popen(
         UP + ["--task", task, "--method", "full", "--latency-ms", str(latency_ms),
@@ -112,7 +136,7 @@ def delay(latency_ms: float, episodes: int, env: dict[str, str] | None = None,
               "realtime", "--step-ms", str(STEP_MS), "--run", run, "--listen", endpoint,
               "--json", "--no-record"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env={**os.environ, "COLUMNS": "200", **(env or {})})
+        env={**os.environ, "COLUMNS": "200", **(env or {})}, cwd=cwd)
     # The subscriber only notes what came and when (on Zenoh's network thread, no parsing):
     # its own work must not delay the next sample of a burst.  Parsed after the run.
     seen: list[tuple[float, str, bytes, float | None]] = []
@@ -212,16 +236,17 @@ def figures(seen: list[tuple[float, str, bytes, float | None]], probe_delays: li
 
 def delays(latency_ms: float, episodes: int, repeat: int, compare: bool,
            against: str | None = None, task: str = "nav") -> None:
+    # name -> (environment, working directory) of the runs
     if against:  # the same runs on another tree (e.g. main), alternated with this one
-        loops = {"this tree": {}, f"{against}": {"PYTHONPATH": against}}
+        loops = {"this tree": tree_env(ROOT), f"{against}": tree_env(against)}
     elif compare:
-        loops = {"epoll loop": {"AGENTCOMM_EPOLL_LOOP": "1"}, "select loop": {}}
+        loops = {"epoll loop": ({"AGENTCOMM_EPOLL_LOOP": "1"}, ROOT), "select loop": ({}, ROOT)}
     else:
-        loops = {"": {}}
+        loops = {"": ({}, ROOT)}
     runs: dict[str, list[DelayFigures]] = {name: [] for name in loops}
     for _ in range(repeat):
-        for name, env in loops.items():  # alternated: both see the same moments of load
-            f = delay(latency_ms, episodes, env, task)
+        for name, (env, cwd) in loops.items():  # alternated: both see the same load
+            f = delay(latency_ms, episodes, env, task, cwd)
             runs[name].append(f)
             print(f"{name + ': ' if name else ''}{f.line(latency_ms)}", flush=True)
     if repeat > 1 or len(loops) > 1:
@@ -273,7 +298,7 @@ def main() -> None:
                     help="alternate the roles' epoll loop (before) and select loop (now)")
     ap.add_argument("--against", metavar="DIR",
                     help="alternate runs of this tree with runs of the tree at DIR (e.g. a "
-                         "checkout of main; its packages are taken through PYTHONPATH)")
+                         "checkout of main; its runs start in DIR, with DIR on PYTHONPATH)")
     a = ap.parse_args()
     if a.part in ("delay", "both"):
         delays(a.latency_ms, a.episodes, a.repeat, a.compare, a.against, a.task)
