@@ -74,3 +74,56 @@ def test_the_loops_thread_asks_for_the_least_timer_slack(monkeypatch) -> None:
     t.start()
     t.join(10)
     assert slack == [50_000, 1]
+
+
+class _FakeLoop:
+    """``call_at`` and ``time`` of an event loop, on a clock that moves ``tick`` s at every
+    reading (as the wall clock does while a timer spins)."""
+
+    def __init__(self, tick: float) -> None:
+        self.now, self.tick, self.scheduled, self.readings = 0.0, tick, [], 0
+
+    def time(self) -> float:
+        self.readings += 1
+        self.now += self.tick
+        return self.now
+
+    def call_at(self, when, fn, *args):
+        handle = asyncio.TimerHandle(when, fn, args, self)  # type: ignore[arg-type]
+        self.scheduled.append(handle)
+        return handle
+
+    def get_debug(self) -> bool:
+        return False
+
+    def _timer_handle_cancelled(self, handle) -> None:  # asyncio.TimerHandle.cancel calls it
+        pass
+
+
+def test_the_proxys_release_timers_wake_early_and_fire_when_due() -> None:
+    """``SpinTimers`` (the proxy's release timers): the loop wakes ``SPIN_S`` before the due
+    time and the callback runs at the first reading of the clock at or after it, never
+    before; a timer already due runs at once; cancelling the returned handle cancels it."""
+    from agentcomm.roles.realtime import SPIN_S, SpinTimers
+
+    fake = _FakeLoop(tick=1e-5)
+    timers = SpinTimers(fake)  # type: ignore[arg-type]
+    fired: list[tuple[float, str]] = []
+    timers.call_at(1.0, lambda tag: fired.append((fake.now, tag)), "due")
+    (handle,) = fake.scheduled
+    assert handle.when() == pytest.approx(1.0 - SPIN_S)
+    fake.now = handle.when()              # the loop wakes at the early time
+    handle._run()
+    assert len(fired) == 1 and fired[0][1] == "due"
+    assert 1.0 <= fired[0][0] < 1.0 + 2e-5  # at its time, within one reading of the clock
+    assert fake.readings >= SPIN_S / 1e-5   # it waited on the clock, not on the kernel
+
+    late = SpinTimers(_FakeLoop(tick=1e-5))  # type: ignore[arg-type]
+    late.loop.now = 5.0                   # woken after the due time: no wait
+    late.call_at(2.0, lambda: fired.append((late.loop.now, "late")))
+    late.loop.scheduled[0]._run()
+    assert fired[-1][1] == "late" and late.loop.readings == 1
+
+    gone = timers.call_at(3.0, lambda: fired.append((0.0, "cancelled")))
+    gone.cancel()
+    assert gone.cancelled() and fake.scheduled[-1].cancelled()

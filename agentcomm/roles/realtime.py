@@ -29,6 +29,26 @@ class LoopTimers:
         return self.loop.call_at(when, fn, *args)
 
 
+#: How long before a release is due the proxy's timer wakes, to wait out the rest on the
+#: clock: a thread blocked in ``select()`` wakes 0.05-0.3 ms after its timeout on this VM, and
+#: that lateness was added to every copy's delay (issue 11, deliverable 2).
+SPIN_S = 0.0003
+
+
+class SpinTimers(LoopTimers):
+    """:class:`LoopTimers` whose timers fire when due, not when the kernel wakes the loop:
+    each wakes :data:`SPIN_S` early and spins on the loop's clock until its time (at most
+    that long, once per group of releases; a timer already due runs at once)."""
+
+    def call_at(self, when: float, fn: Callable[..., Any], *args: Any) -> asyncio.TimerHandle:
+        return self.loop.call_at(when - SPIN_S, self._on_time, when, fn, args)
+
+    def _on_time(self, when: float, fn: Callable[..., Any], args: tuple) -> None:
+        while self.loop.time() < when:
+            pass
+        fn(*args)
+
+
 def proxy_episode(spec: EpisodeSpec, proxy: Any) -> RealtimeChannel:
     """The realtime channel of one episode inside the proxy process: copies out on
     ``rx/<receiver>`` (and to the recorder, with each release as a one-link delivery), the
@@ -54,7 +74,7 @@ def proxy_episode(spec: EpisodeSpec, proxy: Any) -> RealtimeChannel:
     counts = getattr(type(proxy.observer), "on_deliver", None) is not NullObserver.on_deliver
     # Copies are held from when their senders put them (the samples' timestamps,
     # transport/bridge.py), and a group of releases goes out at once, not a loop turn later.
-    episode = RealtimeChannel(spec, LoopTimers(proxy.rt.loop), send, on_transmit, on_finish,
+    episode = RealtimeChannel(spec, SpinTimers(proxy.rt.loop), send, on_transmit, on_finish,
                               on_deliver if counts else None, proxy.rt.queue_depth,
                               proxy.rt.sent_at, proxy.rt.flush)
     return episode
