@@ -18,8 +18,8 @@ means); ``--compare`` alternates runs on the roles' epoll loop (``AGENTCOMM_EPOL
 asyncio's default: timers wake in whole milliseconds) and on their select loop
 (agentcomm/roles/loop.py); ``--against DIR`` alternates runs of this tree with runs of the
 tree at DIR (``git archive main | tar -x -C /tmp/main``), each run started in its tree's
-root with that tree first on ``PYTHONPATH`` (:func:`tree_env`), and prints the ratios.  Each line
-also gives the delay by the samples' own timestamps (the proxy's put of a release less its
+root with that tree first on ``PYTHONPATH`` (:func:`tree_env`), and prints the ratios.  Each
+line also gives the delay by the samples' own timestamps (the proxy's put of a release less its
 sender's put, less L: the proxy's own error without the transport, as every session stamps
 its puts; on a tree where only the router stamps, both ends are the router's) and the share
 of copies released before their sender's put + L.  Each line ends with the load average of
@@ -80,6 +80,8 @@ def tree_env(tree: str) -> tuple[dict[str, str], str]:
                  "not that checkout (give the root of a checkout: git archive main | tar -x "
                  "-C DIR)")
     return env, tree
+
+
 STEP_MS = 40.0
 
 
