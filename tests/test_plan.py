@@ -59,6 +59,21 @@ def test_the_clean_level_of_every_swept_dimension_runs_once_as_in_bench():
     assert _networked_rows(s) == [asdict(r) for r in run_bench(s).episodes]
 
 
+def test_ups_summary_says_why_fewer_episodes_run_than_rows():
+    from agentcomm.protocol.plan import why_fewer
+    readme = BenchSettings(tasks=("search",), methods=("full", "no-comm"),
+                           channel=ChannelSettings(loss=0.8))
+    assert why_fewer(readme) == "a method that sends nothing runs once for every condition"
+    sweeps = BenchSettings(tasks=("nav",), methods=("full",), sweep=("loss", "latency"))
+    assert why_fewer(sweeps) == "the clean level 0 of the swept dimensions runs once for all " \
+        "of them"
+    both = BenchSettings(tasks=("nav",), methods=("no-comm", "full"), sweep=("loss", "stale"))
+    assert why_fewer(both).count(";") == 1
+    for none in (BenchSettings(tasks=("nav",), methods=("full",), sweep=("loss",)),
+                 BenchSettings(tasks=("nav",), methods=("no-comm",))):
+        assert why_fewer(none) == "" and len(plan_episodes(none)) == len(report_rows(none))
+
+
 def test_one_condition_or_a_sending_method_plans_every_episode():
     alone = BenchSettings(tasks=("nav",), methods=("no-comm",), episodes=3)
     assert [p.spec.settings for p in plan_episodes(alone)] == [c.channel for c in

@@ -248,7 +248,7 @@ def up(
                 err.print(f"live view on ws://localhost:{live_port} (Foxglove: Open "
                           "connection)")
     # ---
-    from agentcomm.protocol.plan import plan_episodes
+    from agentcomm.protocol.plan import plan_episodes, why_fewer
     total = len(plan_episodes(settings))
     if shards is None:
         from agentcomm.protocol.plan import auto_shards
@@ -305,8 +305,7 @@ def up(
     explain(results, next_step=nxt, recording=record)
     ran = len(plan_episodes(results.settings))
     rows = "" if ran == len(results.episodes) else (
-        f" for {len(results.episodes)} result rows (a method that sends nothing runs once for "
-        "every condition)")
+        f" for {len(results.episodes)} result rows ({why_fewer(results.settings)})")
     pipes = "" if shards == 1 else f" ({shards} pipelines)"
     err.print(f"{ran} episodes through {len(outcome.processes)} processes{pipes}{rows} "
               f"in {results.seconds:.2f} s (run {opts.run}); {timing_line(fidelity, clock)}")

@@ -83,6 +83,19 @@ def _layout(settings: BenchSettings, clock: str, truth: bool
     return planned, rows
 
 
+def why_fewer(settings: BenchSettings) -> str:
+    """Why ``settings`` plans fewer episodes than it has result rows, for ``up``'s summary
+    line ("" when it does not)."""
+    conditions = settings.conditions()
+    why = []
+    if len(conditions) > 1 and any(silent(m, settings.method_params.get(m, {}))
+                                   for m in settings.methods):
+        why.append("a method that sends nothing runs once for every condition")
+    if len(settings.sweep) > 1 and len({c.channel for c in conditions}) < len(conditions):
+        why.append("the clean level 0 of the swept dimensions runs once for all of them")
+    return "; ".join(why)
+
+
 def plan_episodes(settings: BenchSettings, *, clock: str = "lockstep",
                   truth: bool = False) -> list[PlannedEpisode]:
     """The episodes a networked run of ``settings`` runs, in the order ``run_bench`` reports
