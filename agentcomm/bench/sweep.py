@@ -136,6 +136,27 @@ class _Plan:
     chunks: list[list[int]]
 
 
+def unique_episodes(channels: list[ChannelSettings], seeds: list[int]
+                    ) -> tuple[dict[tuple[int, int], int], list[tuple[ChannelSettings, int]]]:
+    """The distinct episodes of a task and method: ``channels[ci]`` is the channel of
+    condition ``ci``; returns ``key_of[(ci, e)]``, the index of episode ``e`` of condition
+    ``ci`` in ``keys``, the distinct (channel, seed) pairs in first-seen order.  The one
+    definition of "the same episode" for ``run_bench`` and the networked plan
+    (agentcomm.protocol.plan).  Channels are compared once per condition, not once per
+    episode: hashing a settings object costs more than the rest of this loop."""
+    key_of: dict[tuple[int, int], int] = {}
+    unique: dict[tuple[int, int], int] = {}
+    channel_id: dict[ChannelSettings, int] = {}
+    first: list[ChannelSettings] = []
+    for ci, ch in enumerate(channels):
+        c = channel_id.setdefault(ch, len(channel_id))
+        if c == len(first):
+            first.append(ch)
+        for e, seed in enumerate(seeds):
+            key_of[(ci, e)] = unique.setdefault((c, seed), len(unique))
+    return key_of, [(first[c], seed) for c, seed in unique]
+
+
 def run_bench(settings: BenchSettings, progress: ProgressFn | None = None,
               executor: Executor | None = None) -> BenchResults:
     """Run every episode of ``settings``; ``progress(n_done, label)`` is called per batch.
@@ -159,23 +180,10 @@ def run_bench(settings: BenchSettings, progress: ProgressFn | None = None,
                          **settings.task_params.get(task_name, {}))
         for method_name in settings.methods:
             method = make_method(method_name, **settings.method_params.get(method_name, {}))
-            silent = method.copies == 0
+            # A silent method sees one channel only.
             quiet = ChannelSettings(step_ms=settings.channel.step_ms)
-            # Deduplicate (channel, seed) pairs; a silent method sees one channel only.
-            # (Channels are compared once per condition, not once per episode: hashing a
-            # settings object costs more than the rest of this loop.)
-            key_of = {}
-            unique: dict[tuple, int] = {}
-            channel_id: dict[ChannelSettings, int] = {}
-            channels: list[ChannelSettings] = []
-            for ci, cond in enumerate(conditions):
-                ch = quiet if silent else cond.channel
-                c = channel_id.setdefault(ch, len(channel_id))
-                if c == len(channels):
-                    channels.append(ch)
-                for e, seed in enumerate(seeds):
-                    key_of[(ci, e)] = unique.setdefault((c, seed), len(unique))
-            keys = [(channels[c], seed) for c, seed in unique]
+            key_of, keys = unique_episodes(
+                [quiet if method.copies == 0 else c.channel for c in conditions], seeds)
             limit = batch_limit(task)
             chunks = [group[lo : lo + limit] for group in _groups(keys)
                       for lo in range(0, len(group), limit)]

@@ -8,7 +8,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from agentcomm.bench.conditions import BenchSettings, Condition
-from agentcomm.bench.sweep import EpisodeRecord
+from agentcomm.bench.sweep import EpisodeRecord, unique_episodes
 from agentcomm.protocol.fidelity import EpisodeFidelity
 from agentcomm.protocol.lockstep import EpisodeSpec
 from agentcomm.settings import ChannelSettings, SettingsError
@@ -56,28 +56,26 @@ def _layout(settings: BenchSettings, clock: str, truth: bool
         for method in settings.methods:
             params = settings.method_params.get(method, {})
             once = silent(method, params) and len(conditions) > 1
-            # An episode is its (channel, seed) for a task and method, as run_bench counts
-            # them: the level 0 of every swept dimension is the same clean channel, and a
-            # silent method sees the quiet one under every condition.  Each runs once and is
-            # reported under every condition that has it.  (Channels are compared once per
-            # condition: hashing a settings object costs more than the rest of the loop.)
-            channel_id: dict[ChannelSettings, int] = {}
-            first: dict[tuple[int, int], int] = {}  # (channel id, seed) -> episode id
-            for cond in conditions:
-                channel = quiet if once else cond.channel
-                c = channel_id.setdefault(channel, len(channel_id))
+            # Each distinct (channel, seed) runs once, as in run_bench, and is reported under
+            # every condition that has it: the level 0 of every swept dimension is the same
+            # clean channel, and a silent method sees the quiet one under every condition.
+            key_of, keys = unique_episodes(
+                [quiet if once else c.channel for c in conditions], seeds)
+            episode_of: dict[int, int] = {}  # index in keys -> episode id
+            for ci, cond in enumerate(conditions):
                 for e, seed in enumerate(seeds):
-                    done = first.get((c, seed))
-                    if done is not None:
-                        rows.append(ReportedRow(done, cond, cond.label))
+                    k = key_of[(ci, e)]
+                    if k in episode_of:
+                        rows.append(ReportedRow(episode_of[k], cond, cond.label))
                         continue
+                    channel = keys[k][0]
                     spec = EpisodeSpec(
                         episode=len(planned), seed=seed, task=task,
                         n_agents=settings.n_agents, method=method, settings=channel,
                         task_params=settings.task_params.get(task, {}),
                         method_params=params, truth=truth, clock=clock,
                         step_ms=channel.step_ms, policy=settings.policy)
-                    first[(c, seed)] = spec.episode
+                    episode_of[k] = spec.episode
                     rows.append(ReportedRow(spec.episode, cond, cond.label))
                     planned.append(PlannedEpisode(spec, cond, cond.label, e))
     return planned, rows
